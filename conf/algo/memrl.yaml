@@ -1,0 +1,9 @@
+# MEMRL, Algorithm 1: inner solve of J_i(θ) - λ/2‖θ - w‖², then w ← (1 - αλ)w + αλ·mean θ̃.
+_target_: memrl_trl.meta.MEMRL
+_partial_: true
+lam: 2.0               # λ, the Moreau proximal weight (paper: 2)
+alpha: 0.1             # α, the meta step size; α·λ must be <= 1 (paper: 0.1)
+meta_batch_size: 2     # B, tasks per iteration (paper: 2)
+gamma: ${gamma}
+baseline: none         # "none" (paper) or "leave_one_out" variance reduction in the inner estimator
+meta_optimizer: null   # null: step 8 as written; or e.g. {_target_: torch.optim.Adam, _partial_: true}

@@ -1,0 +1,28 @@
+# memrl-trl: one meta-training run. Groups mirror constructor arguments; swap any of them from the
+# command line (e.g. `python train.py inner=adam algo.lam=1`), sweep with -m.
+defaults:
+  - env: grid_navigation
+  - tasks: paper
+  - policy: mlp
+  - algo: memrl
+  - inner: sgd
+  - logger: csv
+  - _self_
+  - experiment: paper   # a preset of values; it is applied last, so it overrides the group defaults above
+
+seed: 0
+gamma: 0.99                # discount γ of every task's return J_i
+iterations: 120            # meta-iterations T (the paper's Figure 1 shows t = 120)
+eval_interval: 10          # exact evaluation on the evaluation goals every N iterations (and at t = 0 and T)
+checkpoint_interval: 10    # checkpoints/last.pt every N iterations (and at the end, and on Ctrl-C)
+resume: true               # a run dir that holds a checkpoint continues from it
+progress: true             # tqdm progress bar on stderr
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.override_dirname}
+  job:
+    chdir: false

@@ -1,0 +1,3 @@
+# @package _global_
+# No metric logging (summary.json, figures and checkpoints are still written).
+logger: null

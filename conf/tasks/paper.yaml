@@ -1,0 +1,6 @@
+# The paper's 3 goal tasks. Their coordinates are not given in the paper: these three are well spread
+# (one per quadrant-ish direction, 8, 7 and 6 moves from the centre start), so one meta-policy cannot be
+# near-optimal for all of them without adapting.
+_target_: memrl_trl.envs.FixedTaskSampler
+goals: [[4, 4], [-4, 3], [2, -4]]
+size: ${env.size}

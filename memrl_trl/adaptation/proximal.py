@@ -1,0 +1,112 @@
+"""Inner solver of MEMRL: approximate maximisation of F̃_i(θ; w) = J̃_i(θ) - λ/2‖θ - w‖².
+
+Algorithm 1, step 6, with Section II-B's inexact optimizer: θ⁰ = w and
+
+    θ^{k+1} = θ^k + β ∇F̃_i(θ^k),     ∇F̃_i(θ^k) = ∇J̃_i(D^k; θ^k) - λ(θ^k - w),
+
+where D^k is a fresh batch sampled from π(·; θ^k). Task i stops after K steps or as soon as
+‖∇F̃_i(θ^k)‖ ≤ ν. All B tasks are solved at once: θ is one task-stacked TensorDict ``[B]`` and each step is one
+batched sampling call, one backward pass and one TensorDict update.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+__all__ = ["AdaptationResult", "ProximalAscent"]
+
+
+@dataclass
+class AdaptationResult:
+    """What the inner solver returns.
+
+    Attributes:
+        theta: θ̃ ``[B]``, the approximate maximisers (detached).
+        steps: ``[B]`` number of inner steps each task took (≤ K).
+        grad_norm: ``[B]`` ‖∇F̃_i‖ at the last point evaluated.
+        history: ``[k]`` stack of the objective's detached diagnostics at each evaluated θ^k (k = 0 is w).
+    """
+
+    theta: TensorDictBase
+    steps: torch.Tensor
+    grad_norm: torch.Tensor
+    history: TensorDictBase
+
+
+def _per_leaf(mask: torch.Tensor, p: torch.Tensor, batch_dims: int) -> torch.Tensor:
+    """A per-task ``[B]`` mask shaped to broadcast against a task-stacked leaf ``[B, ...]``."""
+    return mask.view(*mask.shape, *[1] * (p.dim() - batch_dims))
+
+
+def _per_task_norm(grads: list[torch.Tensor], batch_dims: int) -> torch.Tensor:
+    return torch.sqrt(sum(g.pow(2).flatten(batch_dims).sum(-1) for g in grads))
+
+
+class ProximalAscent:
+    """K steps of (stochastic) gradient ascent on F̃, all tasks at once, with the ν stop rule.
+
+    Args:
+        steps: K ≥ 1, the maximum number of inner steps (the paper uses K = 8).
+        beta: β > 0, the inner step size (the paper uses β = 0.02).
+        nu: ν ≥ 0; a task stops as soon as ‖∇F̃_i‖ ≤ ν (0 never stops early).
+        optimizer: ``None`` for the paper's plain ascent, or a ``torch.optim`` optimizer class / partial
+            taking ``(params, lr=beta)``, e.g. ``functools.partial(torch.optim.Adam, betas=(0.9, 0.99))``.
+            Optimizers are elementwise per task here, so task i's update only sees task i's gradient.
+
+    ``solve(w, objective)`` calls ``objective(theta)`` at every step; it must return a TensorDict whose
+    ``loss_*`` entries sum to -Σ_i F̃_i(θ_i) (e.g. :class:`~memrl_trl.objectives.MoreauProximalLoss` on a fresh
+    batch). Other entries are kept, detached, in the result's ``history``.
+    """
+
+    def __init__(self, steps: int = 8, beta: float = 0.02, nu: float = 0.0,
+                 optimizer: Callable[..., torch.optim.Optimizer] | None = None):
+        if int(steps) != steps or steps < 1:
+            raise ValueError(f"inner.steps (K) must be an integer >= 1; got {steps!r}.")
+        if not beta > 0:
+            raise ValueError(f"inner.beta (the inner step size β) must be > 0; got {beta!r}.")
+        if not nu >= 0:
+            raise ValueError(f"inner.nu (the stopping tolerance ν) must be >= 0; got {nu!r}.")
+        self.steps, self.beta, self.nu, self.optimizer = int(steps), float(beta), float(nu), optimizer
+
+    def solve(self, w: TensorDictBase, objective: Callable[[TensorDictBase], TensorDictBase],
+              steps: int | None = None) -> AdaptationResult:
+        """Adapt task-stacked anchors ``w`` ``[B]``; ``steps`` overrides K (e.g. for adaptation curves)."""
+        K = self.steps if steps is None else int(steps)
+        theta = w.detach().clone().requires_grad_(True)
+        leaves = list(theta.values(True, True))
+        nb = theta.batch_dims
+        opt = self.optimizer(leaves, lr=self.beta) if self.optimizer is not None else None
+        active = torch.ones(theta.batch_size, dtype=torch.bool)
+        taken = torch.zeros(theta.batch_size, dtype=torch.long)
+        history = []
+        for _ in range(K):
+            out = objective(theta)
+            loss_keys = [key for key in out.keys() if key.startswith("loss_")]
+            grads = torch.autograd.grad(sum(out[key] for key in loss_keys), leaves)  # ∇(-F̃), task i in slice i
+            gnorm = _per_task_norm(grads, nb)
+            history.append(out.exclude(*loss_keys).detach().set("grad_norm", gnorm))
+            active &= gnorm > self.nu
+            if not active.any():
+                break
+            with torch.no_grad():
+                if opt is None:
+                    for p, g in zip(leaves, grads):
+                        p.sub_(self.beta * _per_leaf(active, p, nb) * g)
+                else:
+                    before = [p.detach().clone() for p in leaves]
+                    for p, g in zip(leaves, grads):
+                        p.grad = g
+                    opt.step()
+                    for p, b in zip(leaves, before):   # tasks that have stopped stay where they are
+                        p.copy_(torch.where(_per_leaf(active, p, nb), p, b))
+            taken += active.long()
+        return AdaptationResult(
+            theta=theta.detach(),
+            steps=taken,
+            grad_norm=history[-1]["grad_norm"],
+            history=TensorDict.stack(history) if history else TensorDict(batch_size=[0]),
+        )

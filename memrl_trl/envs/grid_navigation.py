@@ -1,0 +1,189 @@
+"""The paper's 2-D navigation task as a batched TorchRL environment.
+
+Section IV of Toghani, Perez-Salazar and Uribe (arXiv 2305.12216): states are the cells of the grid
+{-size..size}², five actions move the agent by (0,0), (0,1), (0,-1), (1,0), (-1,0) (pause, up, down, right,
+left; x is the first coordinate), and task i rewards r_i(s, a) = exp(-‖s' - s*_i‖₁) where s' is the next state
+and s*_i the task's goal.
+
+One env holds a batch ``[num_tasks, num_trajectories]``: row i runs task i, column j its j-th trajectory.
+The goal of each task is a task parameter. It lives in an env buffer (``set_task`` / ``get_task``) and is
+copied into every tensordict under ``("task", "goal")``, so ``_step`` only reads its input. ``_reset`` always
+returns every key for the full batch: TorchRL zero-fills the keys a partial reset omits, which would silently
+move goals to the origin (see the torchrl-0.15 notes, §1.5).
+
+Episodes have a fixed horizon H and end by truncation only, so all sub-envs finish together and no partial
+reset ever happens in a collector.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+__all__ = ["ACTIONS", "ACTION_NAMES", "GridNavigationEnv", "check_goals"]
+
+#: Moves in the paper's order: pause, up, down, right, left (x is the first coordinate).
+ACTIONS = torch.tensor([[0, 0], [0, 1], [0, -1], [1, 0], [-1, 0]], dtype=torch.float32)
+ACTION_NAMES = ("pause", "up", "down", "right", "left")
+
+
+def check_goals(goals: torch.Tensor, size: int, name: str = "goals") -> torch.Tensor:
+    """Validate a ``[n, 2]`` tensor of integer goal cells inside ``{-size..size}²`` and return it as float32."""
+    goals = torch.as_tensor(goals, dtype=torch.float32)
+    if goals.ndim != 2 or goals.shape[-1] != 2:
+        raise ValueError(f"{name} must have shape [num_tasks, 2] (one (x, y) cell per task); got {tuple(goals.shape)}.")
+    if not torch.equal(goals, goals.round()):
+        raise ValueError(f"{name} must be integer grid cells; got {goals.tolist()}.")
+    outside = (goals.abs() > size).any(-1)
+    if outside.any():
+        bad = goals[outside].tolist()
+        raise ValueError(
+            f"{name} {bad} lie outside the grid: each coordinate must be in [-{size}, {size}] "
+            f"(env.size={size}). Move the goal inside the grid or enlarge env.size."
+        )
+    return goals
+
+
+class GridNavigationEnv(EnvBase):
+    """Batched goal-reaching grid of the paper, one goal per task.
+
+    Args:
+        num_tasks: number of tasks B run side by side (first batch dim).
+        num_trajectories: trajectories D per task (second batch dim); the paper uses D=10.
+        size: half-width of the grid; cells are ``{-size..size}²`` (the paper's 11×11 grid is ``size=5``).
+        horizon: episode length H; episodes end by truncation at step H.
+        start: ``"uniform"`` for a start cell drawn uniformly over the grid, or an ``(x, y)`` cell.
+        goals: initial goals ``[num_tasks, 2]``; defaults to the origin for every task.
+        device: torch device.
+        seed: seed of the env's own generator (used by the uniform start distribution).
+
+    Keys: ``"observation"`` (float32 (x, y)), ``("task", "goal")``, ``"step_count"``; action ``"action"``
+    (int64 index 0..4); reward ``("next", "reward")`` of shape ``[..., 1]``.
+
+    >>> env = GridNavigationEnv(num_tasks=3, num_trajectories=10, horizon=20)
+    >>> env.set_task(torch.tensor([[4, 4], [-4, 3], [2, -4]]))
+    >>> env.rollout(20, break_when_any_done=False).batch_size
+    torch.Size([3, 10, 20])
+    """
+
+    def __init__(
+        self,
+        num_tasks: int = 1,
+        num_trajectories: int = 10,
+        size: int = 5,
+        horizon: int = 20,
+        start: str | Sequence[int] = (0, 0),
+        goals: torch.Tensor | Sequence[Sequence[int]] | None = None,
+        device: str | torch.device = "cpu",
+        seed: int | None = None,
+    ):
+        for name, value in (("num_tasks", num_tasks), ("num_trajectories", num_trajectories),
+                            ("size", size), ("horizon", horizon)):
+            if int(value) != value or value < 1:
+                raise ValueError(f"env.{name} must be an integer >= 1; got {value!r}.")
+        super().__init__(device=device, batch_size=torch.Size([int(num_tasks), int(num_trajectories)]))
+        self.size, self.horizon = int(size), int(horizon)
+        if isinstance(start, str):
+            if start != "uniform":
+                raise ValueError(f"env.start must be 'uniform' or an (x, y) cell; got {start!r}.")
+            self.start: str | tuple[int, int] = "uniform"
+        else:
+            cell = check_goals(torch.as_tensor([list(start)]), self.size, name="env.start")
+            self.start = (int(cell[0, 0]), int(cell[0, 1]))
+        self._make_specs()
+        self.register_buffer("moves", ACTIONS.to(self.device))
+        self.register_buffer("goals", torch.zeros(int(num_tasks), 2, device=self.device))
+        if goals is not None:
+            self.set_task(goals)
+        self.set_seed(seed)
+
+    def _make_specs(self) -> None:
+        bs, s, dev = self.batch_size, float(self.size), self.device
+        cell = Bounded(low=-s, high=s, shape=(*bs, 2), dtype=torch.float32, device=dev)
+        self.observation_spec = Composite(
+            observation=cell,
+            task=Composite(goal=cell.clone(), shape=bs, device=dev),
+            step_count=Bounded(0, self.horizon, shape=(*bs, 1), dtype=torch.int64, device=dev),
+            shape=bs, device=dev,
+        )
+        self.action_spec = Categorical(len(ACTIONS), shape=bs, device=dev)
+        self.reward_spec = Unbounded(shape=(*bs, 1), device=dev)
+        flag = Categorical(2, shape=(*bs, 1), dtype=torch.bool, device=dev)
+        self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=bs, device=dev)
+
+    # ---- task API (learn2learn's verbs) ----------------------------------------------------------
+    @property
+    def num_tasks(self) -> int:
+        return self.batch_size[0]
+
+    def set_task(self, goals: torch.Tensor | Sequence[Sequence[int]]) -> None:
+        """Set the goal of each task (``[num_tasks, 2]`` integer cells); takes effect at the next reset."""
+        goals = check_goals(goals, self.size)
+        if goals.shape[0] != self.num_tasks:
+            raise ValueError(
+                f"set_task got {goals.shape[0]} goals for an env of {self.num_tasks} tasks; "
+                f"pass exactly env.num_tasks goals or build the env with num_tasks={goals.shape[0]}."
+            )
+        self.goals.copy_(goals.to(self.device))
+
+    def get_task(self) -> torch.Tensor:
+        """The current goals, ``[num_tasks, 2]``."""
+        return self.goals.clone()
+
+    def sample_tasks(self, num_tasks: int | None = None) -> torch.Tensor:
+        """Goals drawn uniformly over the grid with the env's generator (use ``set_task`` to apply them)."""
+        n = self.num_tasks if num_tasks is None else num_tasks
+        return torch.randint(-self.size, self.size + 1, (n, 2), generator=self.rng).float()
+
+    # ---- EnvBase hooks --------------------------------------------------------------------------
+    def _set_seed(self, seed: int | None) -> None:
+        self.rng = torch.Generator()
+        if seed is not None:
+            self.rng.manual_seed(seed)
+
+    def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
+        bs = self.batch_size
+        if self.start == "uniform":
+            obs = torch.randint(-self.size, self.size + 1, (*bs, 2), generator=self.rng).float().to(self.device)
+        else:
+            obs = torch.tensor(self.start, dtype=torch.float32, device=self.device).expand(*bs, 2).clone()
+        return TensorDict(
+            observation=obs,
+            task=TensorDict(goal=self.goals.unsqueeze(1).expand(*bs, 2).clone(), batch_size=bs),
+            step_count=torch.zeros(*bs, 1, dtype=torch.int64, device=self.device),
+            batch_size=bs, device=self.device,
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict["action"]
+        if action.dtype.is_floating_point or action.dtype == torch.bool:
+            raise TypeError(
+                f"GridNavigationEnv expects integer action indices 0..{len(ACTIONS) - 1} under 'action'; "
+                f"got dtype {action.dtype}. Use a Categorical (not OneHot) action distribution."
+            )
+        if ((action < 0) | (action >= len(ACTIONS))).any():
+            bad = action[(action < 0) | (action >= len(ACTIONS))].unique().tolist()
+            raise ValueError(
+                f"action indices must be in 0..{len(ACTIONS) - 1} "
+                f"(pause, up, down, right, left); got {bad}."
+            )
+        # A move that would leave the grid keeps the agent on the border.
+        obs = (tensordict["observation"] + self.moves[action]).clamp_(-self.size, self.size)
+        goal = tensordict["task", "goal"]
+        reward = torch.exp(-(obs - goal).abs().sum(-1, keepdim=True))
+        step_count = tensordict["step_count"] + 1
+        truncated = step_count >= self.horizon
+        return TensorDict(
+            observation=obs,
+            task=TensorDict(goal=goal, batch_size=tensordict.batch_size),
+            step_count=step_count,
+            reward=reward,
+            done=truncated,
+            terminated=torch.zeros_like(truncated),
+            truncated=truncated,
+            batch_size=tensordict.batch_size, device=self.device,
+        )

@@ -1,0 +1,5 @@
+"""Exact dynamic programming for tabular tasks: J, ∇J by autograd, J* by value iteration."""
+
+from memrl_trl.exact.tabular import TabularGrid
+
+__all__ = ["TabularGrid"]

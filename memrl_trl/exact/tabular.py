@@ -1,0 +1,140 @@
+"""Exact dynamic programming on the navigation grid.
+
+The grid is small (121 states, 5 actions) and its dynamics are deterministic, so the value of a policy is
+computable in closed form by propagating the state distribution for H steps:
+
+    d_0 = start distribution,   d_{h+1}(s') = Σ_{s,a} d_h(s) π(a|s) 1[s' = f(s, a)],
+    J_i(θ) = Σ_{h<H} γ^h Σ_{s,a} d_h(s) π(a|s; θ) r_i(s, a),
+
+which is the value J_i of Section II (the quantity the paper's estimator, eq. 8-9, estimates). Because every
+operation is differentiable, ``torch.autograd`` gives the exact ∇J_i(θ). Finite-horizon value iteration gives
+the optimal value J*_i, used to normalise returns (normalized return = J_i(θ) / J*_i).
+
+All functions take any leading batch of tasks: ``probs`` is ``[*T, S, A]`` (stationary) or ``[*T, H, S, A]``
+(one policy per time step) and ``goals`` is ``[*T, 2]``.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from memrl_trl.envs.grid_navigation import ACTIONS
+
+__all__ = ["TabularGrid"]
+
+
+class TabularGrid:
+    """Tabular model of :class:`~memrl_trl.envs.GridNavigationEnv` for exact evaluation.
+
+    Args:
+        size: grid half-width (cells ``{-size..size}²``).
+        horizon: H.
+        gamma: discount γ.
+        start: ``"uniform"`` or an ``(x, y)`` start cell, as in the env.
+
+    Attributes:
+        states: ``[S, 2]`` float32 coordinates of every cell (S = (2·size+1)²).
+        next_state: ``[S, A]`` index of f(s, a), border moves kept on the border.
+        start_dist: ``[S]`` the start distribution d_0.
+    """
+
+    def __init__(self, size: int = 5, horizon: int = 20, gamma: float = 0.99, start="uniform"):
+        self.size, self.horizon, self.gamma = int(size), int(horizon), float(gamma)
+        r = torch.arange(-self.size, self.size + 1, dtype=torch.float32)
+        self.states = torch.cartesian_prod(r, r)                              # [S, 2], x-major
+        nxt = (self.states[:, None, :] + ACTIONS[None]).clamp(-self.size, self.size)   # [S, A, 2]
+        self.next_coords = nxt
+        self.next_state = self.index(nxt)
+        S = len(self.states)
+        if isinstance(start, str):
+            if start != "uniform":
+                raise ValueError(f"start must be 'uniform' or an (x, y) cell; got {start!r}.")
+            self.start_dist = torch.full((S,), 1.0 / S)
+        else:
+            self.start_dist = torch.zeros(S)
+            self.start_dist[self.index(torch.tensor(list(start), dtype=torch.float32))] = 1.0
+        self.discounts = self.gamma ** torch.arange(self.horizon, dtype=torch.float32)
+
+    @classmethod
+    def from_env(cls, env, gamma: float) -> TabularGrid:
+        """The tabular model of a :class:`GridNavigationEnv` (same size, horizon and start)."""
+        return cls(size=env.size, horizon=env.horizon, gamma=gamma, start=env.start)
+
+    @property
+    def num_states(self) -> int:
+        return len(self.states)
+
+    def index(self, coords: torch.Tensor) -> torch.Tensor:
+        """State index of integer coordinates ``[..., 2]``."""
+        c = coords.round().long() + self.size
+        return c[..., 0] * (2 * self.size + 1) + c[..., 1]
+
+    def rewards(self, goals: torch.Tensor) -> torch.Tensor:
+        """r_i(s, a) = exp(-‖f(s, a) - goal_i‖₁) for goals ``[*T, 2]``: ``[*T, S, A]``."""
+        g = torch.as_tensor(goals, dtype=torch.float32)
+        return torch.exp(-(self.next_coords - g[..., None, None, :]).abs().sum(-1))
+
+    def policy_probs(self, actor, params: TensorDictBase | None = None) -> torch.Tensor:
+        """π(·|s; θ) at every state: ``[S, A]``, or ``[B, S, A]`` for task-stacked params ``[B]``."""
+        obs = self.states
+        if params is not None and params.batch_size:
+            obs = obs.expand(*params.batch_size, *obs.shape)
+        td = TensorDict(observation=obs, batch_size=obs.shape[:-1])
+        if params is None:
+            return actor.get_dist(td).probs
+        with params.to_module(actor, preserve_module_state=False):
+            return actor.get_dist(td).probs
+
+    def expected_return(self, probs: torch.Tensor, goals: torch.Tensor,
+                        time_dependent: bool = False) -> torch.Tensor:
+        """Exact J_i = E[Σ_{h<H} γ^h r_i(s_h, a_h)], differentiable in ``probs``: shape ``[*T]``.
+
+        Args:
+            probs: π(a|s), ``[*T, S, A]``; or ``[*T, H, S, A]`` with ``time_dependent=True``.
+            goals: ``[*T, 2]`` (broadcast against the leading dims of ``probs``).
+        """
+        rew = self.rewards(goals)
+        batch = torch.broadcast_shapes(probs.shape[:-3] if time_dependent else probs.shape[:-2], rew.shape[:-2])
+        d = self.start_dist.expand(*batch, self.num_states)
+        flat_next = self.next_state.reshape(-1)
+        J = torch.zeros(batch)
+        for h in range(self.horizon):
+            pi = probs[..., h, :, :] if time_dependent else probs
+            joint = d.unsqueeze(-1) * pi                                   # [*T, S, A] = d_h(s) π(a|s)
+            J = J + self.discounts[h] * (joint * rew).sum((-2, -1))
+            d = torch.zeros_like(d).index_add_(-1, flat_next, joint.reshape(*batch, -1))  # d_{h+1}
+        return J
+
+    def value_iteration(self, goals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Finite-horizon value iteration V_h(s) = max_a r(s,a) + γ V_{h+1}(f(s,a)), V_H = 0.
+
+        Returns:
+            ``(J_star [*T], greedy [*T, H, S])``: the optimal value Σ_s d_0(s) V_0(s) (the discount γ^h of
+            the objective factors out of the recursion), and a time-dependent optimal action per state.
+        """
+        rew = self.rewards(goals)
+        V = torch.zeros(rew.shape[:-1])
+        greedy = []
+        for _ in range(self.horizon):
+            Q = rew + self.gamma * V[..., self.next_state]                 # [*T, S, A]
+            V, a = Q.max(-1)
+            greedy.append(a)
+        greedy = torch.stack(greedy[::-1], dim=-2)                          # [*T, H, S], h = 0 first
+        return (V * self.start_dist).sum(-1), greedy
+
+    def optimal_return(self, goals: torch.Tensor) -> torch.Tensor:
+        """J*_i for goals ``[*T, 2]``."""
+        return self.value_iteration(goals)[0]
+
+    def greedy_path(self, probs: torch.Tensor, start=None) -> torch.Tensor:
+        """The H+1 cells visited by the greedy (argmax) policy of ``probs`` ``[S, A]`` from ``start``."""
+        if start is None:
+            start = self.states[self.start_dist.argmax()]
+        s = self.index(torch.as_tensor(start, dtype=torch.float32))
+        path = [s]
+        actions = probs.argmax(-1)
+        for _ in range(self.horizon):
+            s = self.next_state[s, actions[s]]
+            path.append(s)
+        return self.states[torch.stack(path)]

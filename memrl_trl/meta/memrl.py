@@ -1,0 +1,100 @@
+"""MEMRL: meta-reinforcement learning with Moreau envelopes (Algorithm 1).
+
+At every iteration t, for a batch of B tasks i ~ p:
+    step 6: θ̃_i ≈ argmax_θ J_i(θ) - λ/2 ‖θ - w‖²   (inner solver, :mod:`memrl_trl.adaptation`)
+    step 8: w ← (1 - αλ) w + (αλ / B) Σ_i θ̃_i       i.e. w ← w + α · mean_i λ(θ̃_i - w),
+where λ(θ̃_i - w) estimates ∇V_i(w), the gradient of the Moreau envelope V_i. The meta-gradient is first
+order: nothing from the inner steps is kept for the outer update, so memory does not grow with K.
+With ``meta_optimizer`` set, -mean_i λ(θ̃_i - w) is handed to that optimizer as w's gradient instead
+(SGD with lr α is step 8 exactly).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDictBase
+
+from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
+from memrl_trl.meta.base import MetaAlgorithm, MetaStep
+from memrl_trl.objectives.moreau import MoreauProximalLoss, envelope_gradient
+
+__all__ = ["MEMRL"]
+
+
+def _norm(td: TensorDictBase) -> float:
+    return float(torch.sqrt(sum(v.pow(2).sum() for v in td.values(True, True))))
+
+
+class MEMRL(MetaAlgorithm):
+    """Algorithm 1 of the paper on TorchRL components.
+
+    Args:
+        policy: the policy (``ProbabilisticActor``); its parameters are the meta-parameters w.
+        inner: the inner solver (K, β, ν).
+        lam: λ > 0, the Moreau proximal weight (paper: 2).
+        alpha: α > 0 with α·λ ≤ 1, the meta step size (paper: 0.1).
+        meta_batch_size: B, tasks per iteration (paper: 2).
+        gamma: discount γ of the tasks' returns.
+        baseline: variance-reduction baseline of the inner estimator (``"none"`` in the paper).
+        meta_optimizer: ``None`` for step 8 as written, or a ``torch.optim`` class / partial taking
+            ``(params, lr=alpha)`` that receives -mean_i λ(θ̃_i - w) as the gradient of w.
+    """
+
+    name = "memrl"
+
+    def __init__(self, policy, inner: ProximalAscent, lam: float = 2.0, alpha: float = 0.1,
+                 meta_batch_size: int = 2, gamma: float = 0.99, baseline: str = "none",
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
+        super().__init__(policy, meta_batch_size)
+        if not alpha > 0:
+            raise ValueError(f"algo.alpha (the meta step size α) must be > 0; got {alpha!r}.")
+        if lam > 0 and alpha * lam > 1:
+            raise ValueError(
+                f"algo.alpha * algo.lam must be <= 1 so that step 8, w <- (1 - αλ)w + αλ·mean θ̃, is an "
+                f"average; got α={alpha}, λ={lam} (αλ={alpha * lam:g}). Lower algo.alpha to at most {1 / lam:g}."
+            )
+        self.loss = MoreauProximalLoss(policy, lam=lam, gamma=gamma, baseline=baseline)
+        self.inner, self.lam, self.alpha = inner, float(lam), float(alpha)
+        if meta_optimizer is not None:
+            self.meta_optimizer = meta_optimizer(list(self.w.values(True, True)), lr=self.alpha)
+
+    @property
+    def w(self) -> TensorDictBase:
+        return self.loss.actor_network_params
+
+    def adapt(self, sampler, steps: int | None = None) -> AdaptationResult:
+        """Step 6 for every task set in ``sampler``: θ̃_i ≈ argmax F̃_i(·; w), all tasks at once."""
+        w = self.w.data.expand(sampler.num_tasks)
+
+        def objective(theta: TensorDictBase) -> TensorDictBase:
+            return self.loss(sampler.sample(theta), params=theta, anchor=w)
+
+        return self.inner.solve(w, objective, steps=steps)
+
+    @torch.no_grad()
+    def meta_update(self, theta_tilde: TensorDictBase) -> TensorDictBase:
+        """Step 8: w ← w + α · mean_i λ(θ̃_i - w) = (1 - αλ) w + (αλ/B) Σ_i θ̃_i. Returns the meta-gradient."""
+        meta_grad = envelope_gradient(theta_tilde, self.w.data, self.lam).mean(0)
+        if self.meta_optimizer is None:
+            for p, g in zip(self.w.values(True, True), meta_grad.values(True, True)):
+                p.add_(g, alpha=self.alpha)
+        else:
+            for p, g in zip(self.w.values(True, True), meta_grad.values(True, True)):
+                p.grad = -g
+            with torch.enable_grad():
+                self.meta_optimizer.step()
+            self.meta_optimizer.zero_grad(set_to_none=True)
+        return meta_grad
+
+    def step(self, sampler) -> MetaStep:
+        result = self.adapt(sampler)
+        meta_grad = self.meta_update(result.theta)
+        metrics = {
+            "train/pre_adaptation_return": float(result.history["return"][0].mean()),
+            "train/inner_steps": float(result.steps.float().mean()),
+            "train/inner_grad_norm": float(result.grad_norm.mean()),
+            "train/meta_grad_norm": _norm(meta_grad),
+        }
+        return MetaStep(adaptation=result, meta_gradient=meta_grad, metrics=metrics)

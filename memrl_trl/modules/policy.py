@@ -1,0 +1,108 @@
+"""The paper's policy: a 2-layer MLP with a softmax over the 5 moves, as a TorchRL ``ProbabilisticActor``.
+
+The layers accept *task-stacked* parameters: when ``TensorDict.from_module(actor)`` is expanded to a batch
+``[B]`` and swapped in with ``to_module``, each linear layer sees weights of shape ``[B, out, in]`` and applies
+task i's weights to the inputs of task i (inputs ``[B, ...]``). One forward pass then runs B different
+policies, with no ``vmap`` and no Python loop over tasks, and autograd returns per-task gradients in the
+matching ``[B]`` slices. With ordinary (unstacked) parameters the layers are plain ``nn.Linear``.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.data import Categorical as CategoricalSpec
+from torchrl.modules import ProbabilisticActor
+
+__all__ = ["TaskBatchedLinear", "PolicyNetwork", "make_policy", "stack_params"]
+
+_ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
+
+
+class TaskBatchedLinear(nn.Linear):
+    """``nn.Linear`` whose weight may carry leading task dims: ``[*P, out, in]`` applied to inputs ``[*P, ..., in]``."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        w, b = self.weight, self.bias
+        p = w.dim() - 2
+        if p == 0:
+            return nn.functional.linear(x, w, b)
+        lead = w.shape[:p]
+        if x.shape[:p] != lead:
+            raise ValueError(
+                f"task-stacked parameters have task dims {tuple(lead)} but the input's leading dims are "
+                f"{tuple(x.shape[:p])}; the input batch must start with the parameters' batch (e.g. env [B, D])."
+            )
+        xf = x.reshape(*lead, -1, x.shape[-1])
+        y = torch.matmul(xf, w.transpose(-1, -2)) + b.unsqueeze(-2)
+        return y.reshape(*x.shape[:-1], w.shape[-2])
+
+
+class PolicyNetwork(nn.Module):
+    """Logits of π(a|s; θ): the grid coordinates are scaled to [-1, 1], then ``depth`` hidden layers.
+
+    Args:
+        num_actions: number of discrete actions (5 on the grid).
+        obs_scale: coordinates are divided by this (the grid half-width) so inputs lie in [-1, 1].
+        hidden: width of each hidden layer.
+        depth: number of hidden layers (the paper's MLP has 2).
+        activation: ``tanh``, ``relu``, ``elu`` or ``silu``.
+        obs_dim: input size (2 for (x, y)).
+    """
+
+    def __init__(self, num_actions: int = 5, obs_scale: float = 5.0, hidden: int = 64, depth: int = 2,
+                 activation: str = "tanh", obs_dim: int = 2):
+        super().__init__()
+        if activation not in _ACTIVATIONS:
+            raise ValueError(f"policy.activation must be one of {sorted(_ACTIVATIONS)}; got {activation!r}.")
+        if hidden < 1 or depth < 1:
+            raise ValueError(f"policy.hidden and policy.depth must be >= 1; got hidden={hidden}, depth={depth}.")
+        self.obs_scale = float(obs_scale)
+        sizes = [obs_dim] + [hidden] * depth
+        layers: list[nn.Module] = []
+        for n_in, n_out in zip(sizes[:-1], sizes[1:]):
+            layers += [TaskBatchedLinear(n_in, n_out), _ACTIVATIONS[activation]()]
+        layers.append(TaskBatchedLinear(sizes[-1], num_actions))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.net(observation / self.obs_scale)
+
+
+def make_policy(num_actions: int = 5, obs_scale: float = 5.0, hidden: int = 64, depth: int = 2,
+                activation: str = "tanh", seed: int | None = None) -> ProbabilisticActor:
+    """The paper's softmax MLP policy as a ``ProbabilisticActor`` (reads ``"observation"``, writes ``"action"``).
+
+    Args:
+        num_actions, obs_scale, hidden, depth, activation: see :class:`PolicyNetwork`.
+        seed: if given, the initial weights are drawn from ``torch.manual_seed(seed)`` without
+            disturbing the global generator's state afterwards.
+
+    Returns:
+        a ``ProbabilisticActor`` with a ``torch.distributions.Categorical`` over ``"logits"``.
+
+    >>> actor = make_policy(hidden=16)
+    >>> sorted(actor.out_keys)
+    ['action', 'logits']
+    """
+    if seed is not None:
+        with torch.random.fork_rng():
+            torch.manual_seed(seed)
+            net = PolicyNetwork(num_actions, obs_scale, hidden, depth, activation)
+    else:
+        net = PolicyNetwork(num_actions, obs_scale, hidden, depth, activation)
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=["observation"], out_keys=["logits"]),
+        in_keys=["logits"],
+        out_keys=["action"],
+        spec=CategoricalSpec(num_actions),
+        distribution_class=torch.distributions.Categorical,
+        return_log_prob=False,
+    )
+
+
+def stack_params(params: TensorDictBase, num_tasks: int) -> TensorDictBase:
+    """B independent copies of ``params`` as a ``[num_tasks]`` TensorDict (the θ⁰ = w of every task)."""
+    return params.detach().expand(num_tasks).clone()

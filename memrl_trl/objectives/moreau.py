@@ -1,0 +1,79 @@
+"""The Moreau-envelope inner objective (Section II) as a TorchRL ``LossModule``.
+
+For task i and meta-parameters w, MEMRL adapts by approximately solving
+
+    θ̂_i(w) = argmax_θ  F_i(θ; w),    F_i(θ; w) = J_i(θ) - λ/2 ‖θ - w‖²,
+
+whose value V_i(w) = max_θ F_i(θ; w) is the Moreau envelope of J_i. Its gradient is first order:
+∇V_i(w) = λ (θ̂_i(w) - w) — no Hessian, and nothing to keep from the inner steps.
+:class:`MoreauProximalLoss` returns F̃ = J̃ - λ/2‖θ - w‖² (sampled J̃, eq. 8-9) as two loss terms whose sum
+is -F̃, so any ``torch.optim`` optimizer minimising it ascends F̃ (Algorithm 1, step 6).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+
+from memrl_trl.objectives.policy_gradient import PolicyGradientLoss
+
+__all__ = ["MoreauProximalLoss", "envelope_gradient", "squared_distance"]
+
+
+def squared_distance(theta: TensorDictBase, w: TensorDictBase) -> torch.Tensor:
+    """‖θ - w‖² over all parameter leaves, one value per entry of ``theta``'s batch (w broadcasts)."""
+    if w.batch_size != theta.batch_size:
+        w = w.expand(theta.batch_size)
+    diff = theta - w
+    nb = theta.batch_dims
+    return sum(v.pow(2).flatten(nb).sum(-1) for v in diff.values(True, True))
+
+
+def envelope_gradient(theta_hat: TensorDictBase, w: TensorDictBase, lam: float) -> TensorDictBase:
+    """∇V_i(w) = λ (θ̂_i - w) for task-stacked θ̂ ``[B]`` and shared w (the first-order envelope gradient)."""
+    if w.batch_size != theta_hat.batch_size:
+        w = w.expand(theta_hat.batch_size)
+    return (theta_hat - w) * lam
+
+
+class MoreauProximalLoss(PolicyGradientLoss):
+    """Inner objective of MEMRL: ``loss_objective`` = -Σ_i J̃_i(θ_i), ``loss_proximal`` = Σ_i λ/2 ‖θ_i - w‖².
+
+    Args:
+        actor_network: the policy; its own parameters are the default θ.
+        lam: λ > 0, the proximal weight (the paper uses λ = 2).
+        gamma: discount γ.
+        baseline: variance-reduction baseline of the estimator (``"none"`` in the paper).
+
+    ``forward(td, params=theta, anchor=w)`` takes task-stacked θ ``[*T]`` and the anchor w (shared or
+    ``[*T]``). Besides the two losses it returns, detached: ``objective`` (J̃ surrogate per task),
+    ``proximal`` (λ/2‖θ - w‖² per task), ``return`` and ``return_mean`` (sampled discounted returns).
+
+    >>> loss = MoreauProximalLoss(make_policy(), lam=2.0)           # doctest: +SKIP
+    >>> out = loss(batch, params=theta, anchor=w)                    # doctest: +SKIP
+    >>> (out["loss_objective"] + out["loss_proximal"]).backward()    # doctest: +SKIP
+    """
+
+    def __init__(self, actor_network: TensorDictModule, lam: float = 2.0, gamma: float = 0.99,
+                 baseline: str = "none"):
+        if not lam > 0:
+            raise ValueError(f"lam must be > 0 (the proximal weight λ; Hydra: algo.lam); got {lam}.")
+        super().__init__(actor_network, gamma=gamma, baseline=baseline)
+        self.lam = float(lam)
+        self.out_keys = ["loss_objective", "loss_proximal", "objective", "proximal", "return", "return_mean"]
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        super()._forward_value_estimator_keys(**kwargs)
+        self.out_keys = ["loss_objective", "loss_proximal", "objective", "proximal", "return", "return_mean"]
+
+    def forward(self, tensordict: TensorDictBase, params: TensorDictBase | None = None,
+                anchor: TensorDictBase | None = None) -> TensorDictBase:
+        if anchor is None:
+            raise ValueError("MoreauProximalLoss needs the anchor w: call loss(batch, params=theta, anchor=w).")
+        params = self.actor_network_params if params is None else params
+        out = super().forward(tensordict, params)
+        prox = 0.5 * self.lam * squared_distance(params, anchor)
+        out.set("loss_proximal", prox.sum())
+        out.set("proximal", prox.detach())
+        return out
