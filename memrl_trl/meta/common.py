@@ -1,0 +1,109 @@
+"""Pieces the policy-gradient baselines share: the objective source, the plain inner loop, the meta update.
+
+MAML, FO-MAML, Reptile and multi-task PG all adapt at evaluation time with plain policy-gradient ascent on
+J̃_i (the inner solver's K and β, no proximal term), and all move w along an ascent direction with a step
+size or a ``torch.optim`` meta-optimizer. Only what each computes as that direction differs, which is what
+their own modules contain.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
+from memrl_trl.exact.oracle import is_exact
+from memrl_trl.meta.base import MetaAlgorithm
+from memrl_trl.objectives.policy_gradient import PolicyGradientLoss
+
+__all__ = ["PolicyGradientMeta", "no_adaptation", "task_objective", "td_norm"]
+
+
+def td_norm(td: TensorDictBase) -> float:
+    """Euclidean norm over all leaves of a TensorDict."""
+    return float(torch.sqrt(sum(v.pow(2).sum() for v in td.values(True, True))))
+
+
+def task_objective(loss: PolicyGradientLoss, source, theta: TensorDictBase) -> TensorDictBase:
+    """-Σ_i J̃_i(θ_i) as ``loss_objective`` (plus detached diagnostics) for task-stacked θ ``[B]``.
+
+    From a fresh batch D ~ π(·; θ_i) and the paper's estimator (eq. 8-9) when ``source`` is a sampler, or
+    the exact J_i when it is an :class:`~memrl_trl.exact.ExactOracle` (``exact=true``).
+    """
+    if is_exact(source):
+        return source.objective(theta)
+    return loss(source.sample(theta), params=theta)
+
+
+class PolicyGradientMeta(MetaAlgorithm):
+    """Base of the baselines: w, plain-PG adaptation, and the meta update along an ascent direction.
+
+    Args:
+        policy: the policy; its parameters are w.
+        inner: the inner solver; its K, β, ν and optimizer drive the plain-PG adaptation (no proximal term).
+        meta_batch_size: B, tasks per iteration.
+        gamma: discount γ.
+        baseline: variance-reduction baseline of the estimator (``"none"`` as in the paper).
+        meta_lr: step size of the meta update w ← w + meta_lr · direction.
+        meta_optimizer: ``None`` for that plain step, or a ``torch.optim`` class / partial taking
+            ``(params, lr=meta_lr)`` that receives -direction as the gradient of w.
+    """
+
+    def __init__(self, policy, inner: ProximalAscent, meta_batch_size: int = 2, gamma: float = 0.99,
+                 baseline: str = "none", meta_lr: float = 0.1,
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, lr_name: str = "alpha"):
+        super().__init__(policy, meta_batch_size)
+        if not meta_lr > 0:
+            raise ValueError(f"algo.{lr_name} (the meta step size) must be > 0; got {meta_lr!r}.")
+        self.loss = PolicyGradientLoss(policy, gamma=gamma, baseline=baseline)
+        self.inner, self.meta_lr = inner, float(meta_lr)
+        if meta_optimizer is not None:
+            self.meta_optimizer = meta_optimizer(list(self.w.values(True, True)), lr=self.meta_lr)
+
+    @property
+    def w(self) -> TensorDictBase:
+        return self.loss.actor_network_params
+
+    def objective(self, source, theta: TensorDictBase) -> TensorDictBase:
+        return task_objective(self.loss, source, theta)
+
+    def adapt(self, sampler, steps: int | None = None) -> AdaptationResult:
+        """K steps of plain policy-gradient ascent on each task's J̃_i from θ⁰ = w, all tasks at once."""
+        w = self.w.data.expand(sampler.num_tasks)
+        return self.inner.solve(w, lambda theta: self.objective(sampler, theta), steps=steps)
+
+    @torch.no_grad()
+    def apply_direction(self, direction: TensorDictBase) -> None:
+        """w ← w + meta_lr · direction (or one meta-optimizer step on -direction)."""
+        if self.meta_optimizer is None:
+            for p, g in zip(self.w.values(True, True), direction.values(True, True)):
+                p.add_(g, alpha=self.meta_lr)
+            return
+        for p, g in zip(self.w.values(True, True), direction.values(True, True)):
+            p.grad = -g.clone()
+        with torch.enable_grad():
+            self.meta_optimizer.step()
+        self.meta_optimizer.zero_grad(set_to_none=True)
+
+    def per_task_gradient(self, source, theta: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        """(∇J̃_i(θ_i) ``[B]`` as a TensorDict shaped like θ, detached diagnostics) at task-stacked θ."""
+        theta = theta.detach().clone().requires_grad_(True)
+        out = self.objective(source, theta)
+        leaves = list(theta.values(True, True))
+        grads = torch.autograd.grad(out["loss_objective"], leaves)
+        grad = theta.detach().clone()
+        for key, g in zip(theta.keys(True, True), grads):
+            grad.set_(key, -g)                       # loss_objective = -Σ J̃_i: ascent direction is -grad
+        diag = out.exclude("loss_objective").detach()
+        return grad, diag
+
+
+def no_adaptation(theta: TensorDictBase, diag: TensorDictBase, grad: TensorDictBase) -> AdaptationResult:
+    """An :class:`AdaptationResult` for a step with no inner loop (θ̃ = w), so the trainer's metrics still work."""
+    nb = theta.batch_dims
+    gnorm = torch.sqrt(sum(g.pow(2).flatten(nb).sum(-1) for g in grad.values(True, True)))
+    history = TensorDict.stack([diag.clone().set("grad_norm", gnorm)])
+    return AdaptationResult(theta=theta.detach(), steps=torch.zeros(theta.batch_size, dtype=torch.long),
+                            grad_norm=gnorm, history=history)

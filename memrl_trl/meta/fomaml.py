@@ -1,0 +1,63 @@
+"""First-order MAML (Finn et al. 2017, Section 5.2; Nichol et al. 2018): MAML with the second-order terms dropped.
+
+For task i: θ̃_i from K inner policy-gradient steps from w (the inner solver, detached), then a fresh outer
+batch D'_i ~ π(·; θ̃_i) and the meta-step
+
+    w ← w + α · (1/B) Σ_i ∇̂J_i(θ̃_i),
+
+i.e. MAML's meta-gradient Π_k (I + β∇²J_i(θ^k)) ∇J_i(θ^K) with every Hessian term removed (dθ̃/dw taken as I).
+Memory does not grow with K: nothing of the inner steps is kept.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from memrl_trl.adaptation.proximal import ProximalAscent
+from memrl_trl.meta.base import MetaStep
+from memrl_trl.meta.common import PolicyGradientMeta, td_norm
+
+__all__ = ["FOMAML"]
+
+
+class FOMAML(PolicyGradientMeta):
+    """First-order MAML; the inner solver may be any first-order method (``inner=sgd`` or ``inner=adam``).
+
+    Args:
+        policy: the policy; its parameters are w.
+        inner: the inner solver (K, β, ν, optimizer) of the plain-PG adaptation.
+        alpha: α, the meta step size (or the meta-optimizer's learning rate).
+        meta_batch_size: B, tasks per iteration.
+        gamma: discount γ.
+        baseline: variance-reduction baseline of the estimator.
+        meta_optimizer: ``None`` for the plain step, or a ``torch.optim`` class / partial.
+    """
+
+    name = "fomaml"
+
+    def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
+                 gamma: float = 0.99, baseline: str = "none",
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
+        super().__init__(policy, inner, meta_batch_size=meta_batch_size, gamma=gamma, baseline=baseline,
+                         meta_lr=alpha, meta_optimizer=meta_optimizer)
+        self.alpha = float(alpha)
+
+    def meta_gradient(self, sampler):
+        """(1/B) Σ_i ∇̂J_i(θ̃_i) on a fresh outer batch, the adaptation, and the outer diagnostics."""
+        result = self.adapt(sampler)
+        grad, outer = self.per_task_gradient(sampler, result.theta)
+        return grad.mean(0), result, outer
+
+    def step(self, sampler) -> MetaStep:
+        direction, result, outer = self.meta_gradient(sampler)
+        self.apply_direction(direction)
+        metrics = {
+            "train/pre_adaptation_return": float(result.history["return"][0].mean()),
+            "train/inner_steps": float(result.steps.float().mean()),
+            "train/inner_grad_norm": float(result.grad_norm.mean()),
+            "train/outer_return": float(outer["return"].mean()),
+            "train/meta_grad_norm": td_norm(direction),
+        }
+        return MetaStep(adaptation=result, meta_gradient=direction, metrics=metrics)

@@ -1,0 +1,179 @@
+"""MAML for RL (Finn et al. 2017), second order, with a DiCE surrogate for the inner trajectories.
+
+For task i, K inner steps of policy-gradient ascent from θ⁰ = w, kept differentiable in w:
+
+    θ^{k+1}_i = θ^k_i + β ∇̂J_i(θ^k_i),      D^k_i ~ π(·; θ^k_i),
+
+and the meta-objective is the post-adaptation return (1/B) Σ_i J_i(θ^K_i(w)), ascended along
+
+    ∇_w J_i(θ^K_i) = Π_{k<K} (I + β ∇̂²J_i(θ^k_i)) ∇̂J_i(θ^K_i)        (outer batch D'_i ~ π(·; θ^K_i)).
+
+**Estimator.** D^k depends on θ^k and hence on w, so the derivative of the inner gradient estimate must
+include that dependence: differentiating the usual surrogate Σ_h log π(a_h|s_h) R^h twice gives only
+Σ_h ∇²log π R^h and drops the score-function term Σ_h (Σ_{t≤h} ∇log π_t)(Σ_{t≤h} ∇log π_t)ᵀ γ^h r_h. The
+inner objective here is the DiCE surrogate (Foerster et al. 2018, "DiCE: The Infinitely Differentiable
+Monte Carlo Estimator", eq. for the magic box 𝔐(x) = exp(x - ⊥x)):
+
+    L_i(θ) = mean over D^k of Σ_h 𝔐(Σ_{t≤h} log π(a_t|s_t; θ)) γ^h r_h,
+
+whose value is the sampled return, whose gradient is exactly the paper's estimator (eq. 8-9, reward-to-go
+with γ^l from the episode start), and whose Hessian is an unbiased estimate of ∇²J_i including the
+score-function term (the "DiCE" estimator of Rothfuss et al. 2019, ProMP, Section 4, there compared with their
+lower-variance but biased LVC estimator). With ``baseline="leave_one_out"`` the baseline enters as
+Σ_h (1 - 𝔐(log π_h)) b^h (Mao et al. 2019, "A Baseline for Any Order Gradient Estimation in Stochastic
+Computation Graphs"), which leaves the value and the unbiasedness of every derivative unchanged.
+
+With ``exact=true`` the inner and outer J_i are the exact DP values (:class:`~memrl_trl.exact.ExactOracle`),
+and the meta-gradient is autograd through the exact J and the K inner steps.
+
+Memory: every θ^k and the graph of every inner gradient are kept for the outer backward pass, so MAML's
+memory grows linearly with K — unlike MEMRL's (the point of ``benchmarks/memory_time.py``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
+from memrl_trl.exact.oracle import is_exact
+from memrl_trl.meta.base import MetaStep
+from memrl_trl.meta.common import PolicyGradientMeta, td_norm
+from memrl_trl.objectives.policy_gradient import discounted_reward_to_go
+
+__all__ = ["MAML", "dice_surrogate", "magic_box"]
+
+
+def magic_box(x: torch.Tensor) -> torch.Tensor:
+    """DiCE's 𝔐(x) = exp(x - ⊥x): equals 1, and ∇𝔐(x) = 𝔐(x) ∇x to every order."""
+    return torch.exp(x - x.detach())
+
+
+def dice_surrogate(log_prob: torch.Tensor, reward: torch.Tensor, gamma: float,
+                   baseline: str = "none") -> torch.Tensor:
+    """Per-task DiCE objective for ``[*T, D, H]`` log-probs and rewards: ``[*T]``.
+
+    mean over D of Σ_h 𝔐(Σ_{t≤h} log π_t) γ^h r_h  [+ Σ_h (1 - 𝔐(log π_h)) b^h with the leave-one-out baseline],
+    where b^h is the mean of R^h = Σ_{l≥h} γ^l r_l over the other trajectories of the task.
+    """
+    H = reward.shape[-1]
+    disc = gamma ** torch.arange(H, dtype=reward.dtype, device=reward.device)
+    value = (magic_box(log_prob.cumsum(-1)) * (disc * reward).detach()).sum(-1)
+    if baseline == "leave_one_out":
+        D = reward.shape[-2]
+        if D < 2:
+            raise ValueError("the leave_one_out baseline needs at least 2 trajectories per task "
+                             "(env.num_trajectories >= 2).")
+        R = discounted_reward_to_go(reward, gamma).detach()
+        b = (R.sum(-2, keepdim=True) - R) / (D - 1)
+        value = value + ((1.0 - magic_box(log_prob)) * b).sum(-1)
+    elif baseline != "none":
+        raise ValueError(f"baseline must be 'none' or 'leave_one_out'; got {baseline!r}.")
+    return value.mean(-1)
+
+
+def _masked(active: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    return active.to(p.dtype).view(*active.shape, *[1] * (p.dim() - active.dim()))
+
+
+class MAML(PolicyGradientMeta):
+    """Second-order MAML for RL on the project's env, policy, estimator and inner solver settings.
+
+    Args:
+        policy: the policy; its parameters are w.
+        inner: the inner solver: MAML uses its K, β and ν with plain gradient ascent (it differentiates
+            through the update, so ``inner.optimizer`` must be null, i.e. ``inner=sgd``).
+        alpha: α, the meta step size on the meta-gradient (or the meta-optimizer's learning rate).
+        meta_batch_size: B, tasks per iteration.
+        gamma: discount γ.
+        baseline: ``"none"`` or ``"leave_one_out"`` (entering the DiCE surrogate as in Mao et al. 2019).
+        meta_optimizer: ``None`` for w ← w + α ∇_w J, or a ``torch.optim`` class / partial.
+
+    ``adapt`` (evaluation) runs the same K plain-PG steps without keeping the graph.
+    """
+
+    name = "maml"
+
+    def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
+                 gamma: float = 0.99, baseline: str = "none",
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
+        if inner.optimizer is not None:
+            raise ValueError(
+                "MAML differentiates through plain gradient-ascent inner steps, so the inner solver must have "
+                "optimizer: null (use inner=sgd); FO-MAML and Reptile accept any inner optimizer."
+            )
+        super().__init__(policy, inner, meta_batch_size=meta_batch_size, gamma=gamma, baseline=baseline,
+                         meta_lr=alpha, meta_optimizer=meta_optimizer)
+        self.alpha = float(alpha)
+        self.gamma, self.baseline = float(gamma), baseline
+
+    def inner_objective(self, source, theta: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
+        """(per-task value ``[B]`` whose derivatives estimate those of J_i, detached diagnostics).
+
+        Sampled: the DiCE surrogate on a fresh batch D ~ π(·; θ_i). Exact: J_i(θ_i) itself.
+        """
+        if is_exact(source):
+            J = source.expected_return(theta)
+            return J, TensorDict(objective=J.detach(), **{"return": J.detach()}, return_mean=J.detach().mean())
+        batch = source.sample(theta)
+        reward = batch.get(("next", self.loss.tensor_keys.reward)).reshape(batch.batch_size)
+        value = dice_surrogate(self.loss.log_prob(batch, theta), reward, self.gamma, self.baseline)
+        ret = discounted_reward_to_go(reward, self.gamma)[..., 0].mean(-1)
+        diag = TensorDict(objective=value.detach(), **{"return": ret}, return_mean=ret.mean(),
+                          batch_size=[])
+        return value, diag
+
+    def adapt_differentiably(self, source, w: TensorDictBase, steps: int | None = None,
+                             create_graph: bool = True) -> tuple[TensorDictBase, AdaptationResult]:
+        """θ^K(w) ``[B]`` with its graph to ``w`` (``create_graph``), and the detached adaptation record."""
+        K = self.inner.steps if steps is None else int(steps)
+        B = source.num_tasks
+        theta = w.expand(B) if w.batch_dims == 0 else w
+        keys = list(theta.keys(True, True))
+        active = torch.ones(B, dtype=torch.bool)
+        taken = torch.zeros(B, dtype=torch.long)
+        history = []
+        gnorm = torch.zeros(B)
+        for _ in range(K):
+            value, diag = self.inner_objective(source, theta)
+            leaves = [theta.get(k) for k in keys]
+            grads = torch.autograd.grad(value.sum(), leaves, create_graph=create_graph)
+            gnorm = torch.sqrt(sum(g.detach().pow(2).flatten(1).sum(-1) for g in grads))
+            history.append(diag.set("grad_norm", gnorm))
+            active = active & (gnorm > self.inner.nu)
+            if not active.any():
+                break
+            nxt = TensorDict(batch_size=[B])
+            for k, p, g in zip(keys, leaves, grads):
+                nxt.set(k, p + self.inner.beta * _masked(active, p) * g)   # θ + β ∇̂J (ascent)
+            theta = nxt
+            taken += active.long()
+        result = AdaptationResult(theta=theta.detach(), steps=taken, grad_norm=gnorm,
+                                  history=TensorDict.stack(history))
+        return theta, result
+
+    def meta_gradient(self, source) -> tuple[TensorDictBase, AdaptationResult, TensorDictBase]:
+        """(∇_w (1/B) Σ_i J̃_i(θ^K_i(w)), the adaptation, the outer diagnostics) on the tasks set in ``source``."""
+        w = self.w
+        theta_K, result = self.adapt_differentiably(source, w)
+        outer = self.objective(source, theta_K)
+        leaves = list(w.values(True, True))
+        grads = torch.autograd.grad(outer["loss_objective"] / source.num_tasks, leaves)
+        direction = w.data.clone()
+        for key, g in zip(w.keys(True, True), grads):
+            direction.set_(key, -g)
+        return direction, result, outer.exclude("loss_objective").detach()
+
+    def step(self, sampler) -> MetaStep:
+        direction, result, outer = self.meta_gradient(sampler)
+        self.apply_direction(direction)
+        metrics = {
+            "train/pre_adaptation_return": float(result.history["return"][0].mean()),
+            "train/inner_steps": float(result.steps.float().mean()),
+            "train/inner_grad_norm": float(result.grad_norm.mean()),
+            "train/outer_return": float(outer["return"].mean()),
+            "train/meta_grad_norm": td_norm(direction),
+        }
+        return MetaStep(adaptation=result, meta_gradient=direction, metrics=metrics)

@@ -1,0 +1,57 @@
+"""Multi-task policy gradient: one policy for all tasks, J(w) = E_i J_i(w), no inner loop in training.
+
+Each iteration samples D trajectories from π(·; w) on each of the B tasks and ascends
+
+    w ← w + α · (1/B) Σ_i ∇̂J_i(w)        (the paper's estimator, eq. 8-9, per task),
+
+the "pretrain on all tasks, fine-tune later" baseline of meta-RL papers. Adaptation happens only at
+evaluation (``adapt``: K plain policy-gradient steps from w with the inner solver), so it shows what
+meta-learning adds over a good joint initialisation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from memrl_trl.adaptation.proximal import ProximalAscent
+from memrl_trl.meta.base import MetaStep
+from memrl_trl.meta.common import PolicyGradientMeta, no_adaptation, td_norm
+
+__all__ = ["MultiTask"]
+
+
+class MultiTask(PolicyGradientMeta):
+    """Joint policy gradient over the tasks of each meta-batch.
+
+    Args:
+        policy: the policy; its parameters are w.
+        inner: the inner solver, used only by ``adapt`` (evaluation).
+        alpha: α, the step size (or the meta-optimizer's learning rate).
+        meta_batch_size: B, tasks per iteration.
+        gamma: discount γ.
+        baseline: variance-reduction baseline of the estimator.
+        meta_optimizer: ``None`` for the plain step, or a ``torch.optim`` class / partial.
+    """
+
+    name = "multitask"
+
+    def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
+                 gamma: float = 0.99, baseline: str = "none",
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
+        super().__init__(policy, inner, meta_batch_size=meta_batch_size, gamma=gamma, baseline=baseline,
+                         meta_lr=alpha, meta_optimizer=meta_optimizer)
+        self.alpha = float(alpha)
+
+    def step(self, sampler) -> MetaStep:
+        theta = self.w.data.expand(sampler.num_tasks)
+        grad, diag = self.per_task_gradient(sampler, theta)
+        direction = grad.mean(0)
+        self.apply_direction(direction)
+        metrics = {
+            "train/pre_adaptation_return": float(diag["return"].mean()),
+            "train/inner_steps": 0.0,
+            "train/meta_grad_norm": td_norm(direction),
+        }
+        return MetaStep(adaptation=no_adaptation(theta, diag, grad), meta_gradient=direction, metrics=metrics)
