@@ -17,6 +17,8 @@ eval_interval: 10          # exact evaluation on the evaluation goals every N it
 checkpoint_interval: 10    # checkpoints/last.pt every N iterations (and at the end, and on Ctrl-C)
 resume: true               # a run dir that holds a checkpoint continues from it
 progress: true             # tqdm progress bar on stderr
+exact: false               # true: inner and outer gradients from the exact DP objective J_i (tabular envs)
+                           # instead of sampled trajectories, to compare algorithms free of sampling noise
 
 hydra:
   run:

@@ -23,6 +23,7 @@ from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.checkpoint import load_checkpoint, save_checkpoint
 from memrl_trl.envs.grid_navigation import ACTIONS
 from memrl_trl.evaluation import evaluate
+from memrl_trl.exact.oracle import ExactOracle
 from memrl_trl.exact.tabular import TabularGrid
 from memrl_trl.objectives.policy_gradient import sampled_return
 from memrl_trl.plotting import plot_navigation, plot_reward_curves
@@ -70,15 +71,22 @@ def build(cfg: DictConfig) -> dict:
     eval_env = make_env(num_tasks=len(eval_goals), goals=eval_goals, seed=cfg.seed + 1)
     policy = instantiate(cfg.policy, num_actions=len(ACTIONS), obs_scale=float(train_env.size), seed=cfg.seed)
     algo = instantiate(cfg.algo)(policy=policy, inner=instantiate(cfg.inner))
+    tabular = TabularGrid.from_env(train_env, gamma=cfg.gamma)
+    train_sampler, eval_sampler = TrajectorySampler(train_env, policy), TrajectorySampler(eval_env, policy)
+    if cfg.get("exact", False):
+        # exact=true: algorithms draw exact J_i (and its gradients) from the DP oracle instead of samples;
+        # the samplers stay inside it for the sampled diagnostics.
+        train_sampler = ExactOracle(tabular, policy, train_sampler)
+        eval_sampler = ExactOracle(tabular, policy, eval_sampler)
     return {
         "tasks": tasks,
         "train_env": train_env,
         "eval_env": eval_env,
         "policy": policy,
         "algo": algo,
-        "tabular": TabularGrid.from_env(train_env, gamma=cfg.gamma),
-        "train_sampler": TrajectorySampler(train_env, policy),
-        "eval_sampler": TrajectorySampler(eval_env, policy),
+        "tabular": tabular,
+        "train_sampler": train_sampler,
+        "eval_sampler": eval_sampler,
         "eval_goals": eval_goals,
         "task_rng": torch.Generator().manual_seed(cfg.seed),
     }

@@ -13,9 +13,9 @@ iterations: 120
 env:
   num_trajectories: 10
   size: 5
+# Only the keys every algorithm shares are set here, so `algo=maml|fomaml|reptile|multitask` runs a baseline
+# in the paper's setting; MEMRL's λ=2 and α=0.1 are the defaults of algo/memrl.yaml.
 algo:
-  lam: 2.0
-  alpha: 0.1
   meta_batch_size: 2
   baseline: none
   meta_optimizer: null

@@ -17,8 +17,9 @@ import torch
 from tensordict import TensorDictBase
 
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
+from memrl_trl.exact.oracle import is_exact
 from memrl_trl.meta.base import MetaAlgorithm, MetaStep
-from memrl_trl.objectives.moreau import MoreauProximalLoss, envelope_gradient
+from memrl_trl.objectives.moreau import MoreauProximalLoss, envelope_gradient, squared_distance
 
 __all__ = ["MEMRL"]
 
@@ -69,6 +70,10 @@ class MEMRL(MetaAlgorithm):
         w = self.w.data.expand(sampler.num_tasks)
 
         def objective(theta: TensorDictBase) -> TensorDictBase:
+            if is_exact(sampler):   # exact=true: the exact J_i in place of the sampled estimator (eq. 8-9)
+                out = sampler.objective(theta)
+                prox = 0.5 * self.lam * squared_distance(theta, w)
+                return out.set("loss_proximal", prox.sum()).set("proximal", prox.detach())
             return self.loss(sampler.sample(theta), params=theta, anchor=w)
 
         return self.inner.solve(w, objective, steps=steps)
