@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import torch
+from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
@@ -56,6 +57,16 @@ def _check_run_config(cfg: DictConfig) -> None:
         raise ValueError(f"gamma must be in (0, 1]; got {cfg.gamma!r}.")
 
 
+def _instantiate(node, **kwargs):
+    """``hydra.utils.instantiate``, but a component's own ValueError/TypeError reaches the user unwrapped."""
+    try:
+        return instantiate(node, **kwargs)
+    except InstantiationException as e:
+        if isinstance(e.__cause__, (ValueError, TypeError)):
+            raise e.__cause__ from None
+        raise
+
+
 def build(cfg: DictConfig) -> dict:
     """Instantiate every component of a run from ``cfg`` (raises on bad input before anything runs).
 
@@ -64,13 +75,13 @@ def build(cfg: DictConfig) -> dict:
     """
     _check_run_config(cfg)
     torch.manual_seed(cfg.seed)
-    tasks = instantiate(cfg.tasks)
-    make_env = instantiate(cfg.env)
+    tasks = _instantiate(cfg.tasks)
+    make_env = _instantiate(cfg.env)
     eval_goals = tasks.eval_goals()
     train_env = make_env(num_tasks=cfg.algo.meta_batch_size, seed=cfg.seed)
     eval_env = make_env(num_tasks=len(eval_goals), goals=eval_goals, seed=cfg.seed + 1)
-    policy = instantiate(cfg.policy, num_actions=len(ACTIONS), obs_scale=float(train_env.size), seed=cfg.seed)
-    algo = instantiate(cfg.algo)(policy=policy, inner=instantiate(cfg.inner))
+    policy = _instantiate(cfg.policy, num_actions=len(ACTIONS), obs_scale=float(train_env.size), seed=cfg.seed)
+    algo = _instantiate(cfg.algo)(policy=policy, inner=_instantiate(cfg.inner))
     tabular = TabularGrid.from_env(train_env, gamma=cfg.gamma)
     train_sampler, eval_sampler = TrajectorySampler(train_env, policy), TrajectorySampler(eval_env, policy)
     if cfg.get("exact", False):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 
 import torch
@@ -55,9 +56,11 @@ class MetaAlgorithm:
         raise NotImplementedError
 
     def state_dict(self) -> dict:
+        """A snapshot (copies, not views): later updates of w or of the optimizer's moments leave it unchanged."""
         return {
             "w": self.w.data.clone(),
-            "meta_optimizer": None if self.meta_optimizer is None else self.meta_optimizer.state_dict(),
+            # Optimizer.state_dict() returns the live moment tensors, and load_state_dict keeps them as they are.
+            "meta_optimizer": None if self.meta_optimizer is None else copy.deepcopy(self.meta_optimizer.state_dict()),
         }
 
     def load_state_dict(self, state: dict) -> None:

@@ -1,0 +1,19 @@
+"""Shared helpers for tests that compose the project's Hydra config."""
+
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "conf"
+
+#: overrides that make a run take about a second
+TINY = [
+    "iterations=3", "eval_interval=2", "checkpoint_interval=1", "progress=false",
+    "env.num_trajectories=3", "env.horizon=6", "policy.hidden=8", "inner.steps=2",
+]
+
+
+def compose_cfg(overrides=()):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides))

@@ -1,0 +1,99 @@
+import pytest
+import torch
+
+from memrl_trl.adaptation import ProximalAscent, TrajectorySampler
+from memrl_trl.envs import GridNavigationEnv
+from memrl_trl.meta import MEMRL
+from memrl_trl.modules import make_policy, stack_params
+
+
+def _algo(**kw):
+    actor = make_policy(hidden=8, seed=0)
+    return MEMRL(actor, ProximalAscent(steps=kw.pop("K", 3), beta=0.05), **kw), actor
+
+
+def _perturbed(w, B, scale=0.5):
+    theta = stack_params(w, B)
+    return theta.apply(lambda p: p + scale * torch.randn_like(p))
+
+
+@pytest.mark.parametrize("meta_optimizer", [None, torch.optim.SGD])
+def test_meta_step_is_the_papers_formula(meta_optimizer):
+    """Step 8: w ← (1 - αλ) w + (αλ/B) Σ_i θ̃_i (SGD with lr α on -mean λ(θ̃ - w) is the same update)."""
+    lam, alpha, B = 2.0, 0.1, 3
+    algo, _ = _algo(lam=lam, alpha=alpha, meta_optimizer=meta_optimizer)
+    w0 = algo.w.data.clone()
+    theta = _perturbed(w0, B)
+    algo.meta_update(theta)
+    for key, p in algo.w.items(True, True):
+        expected = (1 - alpha * lam) * w0[key] + alpha * lam * theta[key].mean(0)
+        torch.testing.assert_close(p.data, expected)
+
+
+def test_w_is_the_policys_own_parameters():
+    algo, actor = _algo()
+    algo.meta_update(_perturbed(algo.w.data, 2))
+    for p, q in zip(algo.w.values(True, True), actor.parameters()):
+        assert p.data_ptr() == q.data_ptr()
+
+
+class _Spy:
+    """A sampler that records the parameters each batch was drawn with."""
+
+    def __init__(self, sampler):
+        self.sampler, self.params = sampler, []
+
+    @property
+    def num_tasks(self):
+        return self.sampler.num_tasks
+
+    def sample(self, params=None):
+        self.params.append(params.detach().clone())
+        return self.sampler.sample(params)
+
+
+def test_every_inner_step_draws_fresh_trajectories_from_theta_k(paper_goals):
+    K = 4
+    algo, actor = _algo(K=K)
+    spy = _Spy(TrajectorySampler(GridNavigationEnv(3, 4, horizon=5, goals=paper_goals), actor))
+    result = algo.adapt(spy)
+    assert len(spy.params) == K
+    assert (spy.params[0] == algo.w.data.expand(3)).all()             # θ^0 = w
+    for a, b in zip(spy.params[:-1], spy.params[1:]):                  # θ^k moves every step
+        assert not (a == b).all()
+    assert result.steps.tolist() == [K] * 3
+    assert not (result.theta == spy.params[-1]).all()                  # θ̃ = θ^K, one step past the last batch
+
+
+def test_step_moves_w_toward_the_adapted_parameters(paper_goals):
+    algo, actor = _algo(K=2, lam=2.0, alpha=0.1)
+    sampler = TrajectorySampler(GridNavigationEnv(2, 4, horizon=5, goals=paper_goals[:2]), actor)
+    w0 = algo.w.data.clone()
+    out = algo.step(sampler)
+    expected = w0 + 0.1 * 2.0 * (out.adaptation.theta - w0.expand(2)).mean(0)
+    assert ((algo.w.data - expected).abs() < 1e-6).all()
+    assert set(out.metrics) >= {"train/pre_adaptation_return", "train/inner_steps", "train/meta_grad_norm"}
+
+
+def test_state_dict_round_trip():
+    algo, _ = _algo(meta_optimizer=torch.optim.Adam)
+    algo.meta_update(_perturbed(algo.w.data, 2))
+    state = algo.state_dict()
+    other, _ = _algo(meta_optimizer=torch.optim.Adam)
+    other.load_state_dict(state)
+    assert (other.w.data == algo.w.data).all()
+    theta = _perturbed(algo.w.data, 2)
+    algo.meta_update(theta)
+    other.meta_update(theta)
+    assert (other.w.data == algo.w.data).all()                         # optimizer moments restored too
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"alpha": 0.6, "lam": 2.0}, r"algo\.alpha \* algo\.lam must be <= 1.*at most 0\.5"),
+    ({"alpha": 0.0}, r"algo\.alpha .* must be > 0"),
+    ({"lam": -1.0}, r"lam must be > 0"),
+    ({"meta_batch_size": 0}, r"algo\.meta_batch_size \(B\) must be an integer >= 1"),
+])
+def test_bad_meta_settings_are_rejected(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        _algo(**kwargs)

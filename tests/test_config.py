@@ -1,0 +1,43 @@
+import pytest
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from memrl_trl.trainer import build
+from tests.helpers import CONF, compose_cfg
+
+GROUPS = {g.name: sorted(p.stem for p in g.glob("*.yaml")) for g in CONF.iterdir() if g.is_dir()}
+CASES = [(group, option) for group, options in sorted(GROUPS.items()) for option in options]
+
+
+def test_the_design_cards_groups_exist():
+    assert {"env", "tasks", "policy", "algo", "inner", "logger", "experiment"} <= set(GROUPS)
+
+
+@pytest.mark.parametrize("group, option", CASES, ids=[f"{g}={o}" for g, o in CASES])
+def test_every_config_composes_and_builds(group, option):
+    if group == "experiment" and option.endswith("_sweep"):
+        pytest.skip("sweep configs are exercised by -m runs")
+    cfg = compose_cfg([f"{group}={option}"])
+    OmegaConf.to_container(cfg, resolve=True)           # every interpolation resolves
+    if group == "logger":
+        if cfg.logger is not None:
+            assert callable(instantiate(cfg.logger))
+        return
+    parts = build(cfg)
+    assert parts["train_env"].batch_size[0] == cfg.algo.meta_batch_size
+    assert parts["eval_env"].batch_size[0] == len(parts["eval_goals"])
+    parts["train_sampler"].close()
+    parts["eval_sampler"].close()
+
+
+def test_default_run_is_the_papers_experiment():
+    cfg = compose_cfg()
+    assert (cfg.algo.lam, cfg.algo.alpha, cfg.inner.beta, cfg.gamma) == (2.0, 0.1, 0.02, 0.99)
+    assert (cfg.algo.meta_batch_size, cfg.env.num_trajectories, cfg.inner.steps) == (2, 10, 8)
+    assert len(cfg.tasks.goals) == 3 and cfg.iterations >= 120 and cfg.env.size == 5
+    assert cfg.inner.optimizer is None and cfg.algo.baseline == "none"
+
+
+def test_command_line_overrides_win_over_the_preset():
+    cfg = compose_cfg(["algo.lam=0.5", "inner.steps=3"])
+    assert cfg.algo.lam == 0.5 and cfg.inner.steps == 3

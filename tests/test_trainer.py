@@ -1,0 +1,116 @@
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from memrl_trl import trainer
+from memrl_trl.checkpoint import load_checkpoint
+from memrl_trl.meta import MEMRL
+from tests.helpers import ROOT, TINY, compose_cfg
+
+CONTRACT_TASK_KEYS = {"goal", "optimal_return", "meta_return", "adapted_return", "normalized_adapted_return"}
+
+
+def _check_summary(summary, iterations):
+    assert {"algo", "iterations", "wall_time_s", "seed", "tasks", "normalized_adapted_return_mean",
+            "normalized_meta_return_mean"} <= set(summary)
+    assert summary["iterations"] == iterations and len(summary["tasks"]) == 3
+    for task in summary["tasks"]:
+        assert CONTRACT_TASK_KEYS <= set(task)
+        assert 0 < task["adapted_return"] <= task["optimal_return"]
+        assert task["normalized_adapted_return"] == pytest.approx(task["adapted_return"] / task["optimal_return"])
+
+
+def test_train_py_writes_the_run_contract(tmp_path):
+    run = tmp_path / "run"
+    subprocess.run([sys.executable, "train.py", *TINY, f"hydra.run.dir={run}"], cwd=ROOT, check=True,
+                   capture_output=True, timeout=300)
+    summary = json.loads((run / "summary.json").read_text())
+    _check_summary(summary, 3)
+    assert summary["algo"] == "memrl"
+    rows = (run / "metrics" / "scalars" / "train" / "adapted_return.csv").read_text().splitlines()
+    assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3]
+    evals = (run / "metrics" / "scalars" / "eval" / "normalized_adapted_return.csv").read_text().splitlines()
+    assert [int(r.split(",")[0]) for r in evals] == [0, 2, 3]
+    assert (run / "metrics" / "scalars" / "time" / "iter_ms.csv").exists()
+    for fig in ("navigation.png", "reward_curves.png"):
+        assert (run / "figures" / fig).read_bytes()[:4] == b"\x89PNG"
+    assert load_checkpoint(run / "checkpoints" / "last.pt")["iteration"] == 3
+
+
+def test_multirun_sweeps_a_value(tmp_path):
+    subprocess.run([sys.executable, "train.py", "-m", *TINY, "iterations=1", "algo.lam=0.5,1",
+                    f"hydra.sweep.dir={tmp_path}"], cwd=ROOT, check=True, capture_output=True, timeout=300)
+    runs = sorted(tmp_path.glob("*/summary.json"))
+    assert len(runs) == 2
+    lams = sorted(OmegaConf.load(r.parent / ".hydra" / "config.yaml").algo.lam for r in runs)
+    assert lams == [0.5, 1.0]
+
+
+def _summary_without_time(summary):
+    return {k: v for k, v in summary.items() if k != "wall_time_s"}
+
+
+def test_same_seed_same_run_and_other_seed_differs(tmp_path):
+    a = trainer.train(compose_cfg(TINY), tmp_path / "a")
+    b = trainer.train(compose_cfg(TINY), tmp_path / "b")
+    c = trainer.train(compose_cfg([*TINY, "seed=1"]), tmp_path / "c")
+    assert _summary_without_time(a) == _summary_without_time(b)
+    assert _summary_without_time(a)["tasks"] != _summary_without_time(c)["tasks"]
+
+
+def test_resume_after_interrupt_equals_uninterrupted(tmp_path, monkeypatch):
+    overrides = [*TINY, "iterations=5", "checkpoint_interval=2", "inner=adam", "inner.steps=2",
+                 "+algo.meta_optimizer._target_=torch.optim.Adam", "+algo.meta_optimizer._partial_=true"]
+    full = trainer.train(compose_cfg(overrides), tmp_path / "full")
+    w_full = load_checkpoint(tmp_path / "full" / "checkpoints" / "last.pt")["algo"]["w"]
+
+    calls = {"n": 0}
+    step = MEMRL.step
+
+    def interrupted_step(self, sampler):
+        calls["n"] += 1
+        if calls["n"] == 4:                        # Ctrl-C in the middle of iteration 4
+            raise KeyboardInterrupt
+        return step(self, sampler)
+
+    monkeypatch.setattr(MEMRL, "step", interrupted_step)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.train(compose_cfg(overrides), tmp_path / "resumed")
+    assert load_checkpoint(tmp_path / "resumed" / "checkpoints" / "last.pt")["iteration"] == 3
+    monkeypatch.setattr(MEMRL, "step", step)
+    resumed = trainer.train(compose_cfg(overrides), tmp_path / "resumed")
+    w_resumed = load_checkpoint(tmp_path / "resumed" / "checkpoints" / "last.pt")["algo"]["w"]
+    assert (w_full == w_resumed).all()
+    assert _summary_without_time(full) == _summary_without_time(resumed)
+    rows = (tmp_path / "resumed" / "metrics" / "scalars" / "train" / "adapted_return.csv").read_text().splitlines()
+    assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3, 4, 5]     # nothing logged twice
+
+
+@pytest.mark.parametrize("override, match", [
+    ("algo.lam=0", r"lam must be > 0"),
+    ("algo.alpha=0.9", r"algo\.alpha \* algo\.lam must be <= 1"),
+    ("inner.beta=-0.1", r"inner\.beta"),
+    ("inner.steps=0", r"inner\.steps \(K\)"),
+    ("env.num_trajectories=0", r"env\.num_trajectories must be an integer >= 1"),
+    ("env.horizon=0", r"env\.horizon must be an integer >= 1"),
+    ("tasks.goals=[[0,0],[9,9]]", r"outside the grid"),
+])
+def test_bad_input_fails_before_anything_runs(tmp_path, override, match):
+    with pytest.raises(ValueError, match=match):
+        trainer.train(compose_cfg([*TINY, override]), tmp_path)
+    assert not (tmp_path / "summary.json").exists() and not (tmp_path / "checkpoints").exists()
+
+
+@pytest.mark.slow
+def test_memrl_learns_a_single_task(tmp_path):
+    """Learning sanity: on one goal, MEMRL's meta-policy climbs from ~2% of J* to most of it."""
+    cfg = compose_cfg(["tasks.goals=[[3,3]]", "algo.meta_batch_size=1", "iterations=60", "eval_interval=20",
+                       "progress=false", "inner=adam", "inner.beta=0.05", "algo.baseline=leave_one_out"])
+    summary = trainer.train(cfg, tmp_path)
+    assert summary["initial"]["normalized_meta_return_mean"] < 0.1
+    assert summary["normalized_adapted_return_mean"] > 0.6, summary
+    torch.testing.assert_close(torch.tensor(summary["tasks"][0]["goal"]), torch.tensor([3, 3]))
