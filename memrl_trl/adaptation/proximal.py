@@ -103,6 +103,10 @@ class ProximalAscent:
                     opt.step()
                     for p, b in zip(leaves, before):   # tasks that have stopped stay where they are
                         p.copy_(torch.where(_per_leaf(active, p, nb), p, b))
+                        p.grad = None
+            # Free this step's gradient before the next step builds its graph: otherwise two θ-sized gradients
+            # are alive at the next backward pass and the peak memory grows from K = 1 to K >= 2.
+            del grads
             taken += active.long()
         return AdaptationResult(
             theta=theta.detach(),

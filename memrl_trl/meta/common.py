@@ -18,12 +18,20 @@ from memrl_trl.exact.oracle import is_exact
 from memrl_trl.meta.base import MetaAlgorithm
 from memrl_trl.objectives.policy_gradient import PolicyGradientLoss
 
-__all__ = ["PolicyGradientMeta", "no_adaptation", "task_objective", "td_norm"]
+__all__ = ["PolicyGradientMeta", "like", "no_adaptation", "task_objective", "td_norm"]
 
 
 def td_norm(td: TensorDictBase) -> float:
     """Euclidean norm over all leaves of a TensorDict."""
     return float(torch.sqrt(sum(v.pow(2).sum() for v in td.values(True, True))))
+
+
+def like(td: TensorDictBase, tensors, batch_size=None) -> TensorDictBase:
+    """A TensorDict with ``td``'s keys holding ``tensors`` (in ``td.keys(True, True)`` order), without copies."""
+    out = TensorDict(batch_size=td.batch_size if batch_size is None else batch_size)
+    for key, t in zip(td.keys(True, True), tensors):
+        out.set(key, t)
+    return out
 
 
 def task_objective(loss: PolicyGradientLoss, source, theta: TensorDictBase) -> TensorDictBase:
@@ -93,9 +101,7 @@ class PolicyGradientMeta(MetaAlgorithm):
         out = self.objective(source, theta)
         leaves = list(theta.values(True, True))
         grads = torch.autograd.grad(out["loss_objective"], leaves)
-        grad = theta.detach().clone()
-        for key, g in zip(theta.keys(True, True), grads):
-            grad.set_(key, -g)                       # loss_objective = -Σ J̃_i: ascent direction is -grad
+        grad = like(theta, [g.neg_() for g in grads])   # loss_objective = -Σ J̃_i: the ascent direction is -grad
         diag = out.exclude("loss_objective").detach()
         return grad, diag
 

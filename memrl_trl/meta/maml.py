@@ -40,7 +40,7 @@ from tensordict import TensorDict, TensorDictBase
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
 from memrl_trl.exact.oracle import is_exact
 from memrl_trl.meta.base import MetaStep
-from memrl_trl.meta.common import PolicyGradientMeta, td_norm
+from memrl_trl.meta.common import PolicyGradientMeta, like, td_norm
 from memrl_trl.objectives.policy_gradient import discounted_reward_to_go
 
 __all__ = ["MAML", "dice_surrogate", "magic_box"]
@@ -161,9 +161,7 @@ class MAML(PolicyGradientMeta):
         outer = self.objective(source, theta_K)
         leaves = list(w.values(True, True))
         grads = torch.autograd.grad(outer["loss_objective"] / source.num_tasks, leaves)
-        direction = w.data.clone()
-        for key, g in zip(w.keys(True, True), grads):
-            direction.set_(key, -g)
+        direction = like(w, [g.neg_() for g in grads])     # ascent on (1/B) Σ_i J̃_i(θ^K_i(w))
         return direction, result, outer.exclude("loss_objective").detach()
 
     def step(self, sampler) -> MetaStep:

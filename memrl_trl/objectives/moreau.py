@@ -21,13 +21,35 @@ from memrl_trl.objectives.policy_gradient import PolicyGradientLoss
 __all__ = ["MoreauProximalLoss", "envelope_gradient", "squared_distance"]
 
 
+class _SquaredDistance(torch.autograd.Function):
+    """Σ (θ - w)² over a leaf's non-batch dims, recomputing θ - w in the backward pass instead of keeping it.
+
+    Plain autograd through ``(θ - w).pow(2)`` keeps the difference, one θ-sized buffer, from the forward to the
+    backward pass. MEMRL's inner step holds only a few θ-sized buffers (θ, its gradient, temporaries), so this
+    one is a sizeable share of its peak memory (``benchmarks/memory_time.py``). The backward is written with
+    differentiable ops, so higher-order gradients still work.
+    """
+
+    @staticmethod
+    def forward(ctx, theta: torch.Tensor, w: torch.Tensor, batch_dims: int) -> torch.Tensor:
+        ctx.save_for_backward(theta, w)
+        ctx.batch_dims = batch_dims
+        return (theta - w).pow_(2).flatten(batch_dims).sum(-1)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        theta, w = ctx.saved_tensors
+        g = grad.reshape(*grad.shape, *[1] * (theta.dim() - ctx.batch_dims))
+        d = (theta - w) * (2 * g)
+        return (d if ctx.needs_input_grad[0] else None), (-d if ctx.needs_input_grad[1] else None), None
+
+
 def squared_distance(theta: TensorDictBase, w: TensorDictBase) -> torch.Tensor:
     """‖θ - w‖² over all parameter leaves, one value per entry of ``theta``'s batch (w broadcasts)."""
     if w.batch_size != theta.batch_size:
         w = w.expand(theta.batch_size)
-    diff = theta - w
     nb = theta.batch_dims
-    return sum(v.pow(2).flatten(nb).sum(-1) for v in diff.values(True, True))
+    return sum(_SquaredDistance.apply(theta.get(k), w.get(k), nb) for k in theta.keys(True, True))
 
 
 def envelope_gradient(theta_hat: TensorDictBase, w: TensorDictBase, lam: float) -> TensorDictBase:
