@@ -1,31 +1,81 @@
-"""Trajectory batches for task-stacked policies, from a TorchRL ``Collector``."""
+"""Trajectory batches for task-stacked policies: a TorchRL ``Collector`` by default, or a direct loop.
+
+Both backends return the same ``[B, D, H]`` TensorDict (same keys, shapes, dtypes and dim names) and draw
+the same random numbers in the same order, so from the same seeds they return *identical* batches (a test
+checks this). ``backend="collector"`` is TorchRL's ``Collector`` — the reference, usable with any env and
+policy. ``backend="direct"`` runs the same env dynamics and the same policy network and distribution on
+plain tensors and builds the TensorDict once per batch; it skips the per-step TensorDict bookkeeping of
+``EnvBase.step``, ``step_mdp`` and ``ProbabilisticActor`` (about 0.25 ms per step on a 2-core CPU, most of
+the time of one meta-iteration at the paper's size; ``benchmarks/throughput.py``).
+"""
 
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModule
+from torch.distributions import Categorical
 from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType
 
-__all__ = ["TrajectorySampler"]
+__all__ = ["BACKENDS", "TrajectorySampler"]
+
+BACKENDS = ("collector", "direct")
+
+
+def _direct_parts(env, policy) -> tuple[torch.nn.Module, str, str, type, dict]:
+    """The network, its in/out keys and the distribution of a ``make_policy``-style actor, or a clear error."""
+    fix = ("backend='direct' runs policies built like memrl_trl.modules.make_policy (one TensorDictModule that maps "
+           "the observation to categorical logits, then a categorical ProbabilisticActor) on envs with a "
+           "transition(observation, action, goal) method; use backend='collector' for other policies or envs.")
+    if not callable(getattr(env, "transition", None)) or not hasattr(env, "horizon"):
+        raise TypeError(f"{type(env).__name__} has no transition() method. {fix}")
+    inner = getattr(policy, "module", None)
+    modules = list(inner) if isinstance(inner, torch.nn.ModuleList) else []
+    if len(modules) != 2 or not isinstance(modules[0], TensorDictModule) \
+            or not isinstance(modules[1], ProbabilisticTensorDictModule):
+        raise TypeError(f"{type(policy).__name__} is not a [TensorDictModule, ProbabilisticModule] actor. {fix}")
+    net_module, prob = modules
+    dist_cls = prob.distribution_class
+    if len(net_module.in_keys) != 1 or len(net_module.out_keys) != 1 or not issubclass(dist_cls, Categorical) \
+            or list(prob.in_keys) != list(net_module.out_keys) or list(prob.out_keys) != ["action"] \
+            or prob.return_log_prob or getattr(prob, "num_samples", None) \
+            or getattr(prob, "_generator", None) is not None or getattr(prob, "_generator_key", None) is not None:
+        raise TypeError(f"the actor's modules do not have the expected keys, distribution or sampling options. {fix}")
+    dist_keys = list(getattr(prob, "dist_keys", ["logits"]))
+    if dist_keys != ["logits"]:
+        raise TypeError(f"the actor's distribution reads {dist_keys}, not ['logits']. {fix}")
+    return net_module.module, net_module.in_keys[0], net_module.out_keys[0], dist_cls, dict(prob.distribution_kwargs)
 
 
 class TrajectorySampler:
     """Collects one episode per sub-env of a ``[B, D]`` env, with per-task parameters θ ``[B]``.
 
-    The collector is built once with ``reset_at_each_iter=True`` and ``frames_per_batch = B·D·H``, so every
-    batch is exactly one fresh episode per sub-env and picks up goals set since the last batch (the torchrl
-    notes, §2.2). ``sample(theta)`` swaps the task-stacked parameters into the policy for the duration of the
-    collection; the task-batched layers (``memrl_trl.modules``) apply task i's parameters to row i.
+    With ``backend="collector"`` (the default) a TorchRL ``Collector`` is built once with
+    ``reset_at_each_iter=True`` and ``frames_per_batch = B·D·H``, so every batch is exactly one fresh episode
+    per sub-env and picks up goals set since the last batch (the torchrl notes, §2.2). ``sample(theta)`` swaps
+    the task-stacked parameters into the policy for the duration of the collection; the task-batched layers
+    (``memrl_trl.modules``) apply task i's parameters to row i.
 
     Args:
         env: a :class:`~memrl_trl.envs.GridNavigationEnv` (or any fixed-horizon env with a ``[B, D]`` batch
-            and ``horizon``/``set_task``).
+            and ``horizon``/``set_task``; ``backend="direct"`` also needs its ``transition``).
         policy: the TorchRL policy whose parameters ``theta`` replaces.
+        backend: ``"collector"`` or ``"direct"`` (see the module docstring): the same batches, the second
+            without the per-step TensorDict machinery.
     """
 
-    def __init__(self, env, policy):
-        self.env, self.policy = env, policy
+    def __init__(self, env, policy, backend: str = "collector"):
+        if backend not in BACKENDS:
+            raise ValueError(f"sampler backend must be one of {BACKENDS}; got {backend!r}.")
+        self.env, self.policy, self.backend = env, policy, backend
+        self.collector = None
+        if backend == "direct":
+            self._net, self._obs_key, self._param_key, self._dist_cls, self._dist_kwargs = _direct_parts(env, policy)
+            # A Collector resets its env once when it is built; so does this backend, which keeps the env's
+            # generator (the uniform start) in step with the Collector's.
+            env._reset(None)
+            return
         self.collector = Collector(
             env, policy,
             frames_per_batch=env.batch_size.numel() * env.horizon,
@@ -49,10 +99,58 @@ class TrajectorySampler:
     @torch.no_grad()
     def sample(self, params: TensorDictBase | None = None) -> TensorDictBase:
         """A ``[B, D, H]`` batch of trajectories from π(·; θ_i) on task i (``params`` ``[B]`` or shared)."""
+        draw = self._batches.__next__ if self.collector is not None else self._rollout
         if params is None:
-            return next(self._batches)
+            return draw()
         with params.detach().to_module(self.policy, preserve_module_state=False):
-            return next(self._batches)
+            return draw()
+
+    def _rollout(self) -> TensorDictBase:
+        """One episode per sub-env on plain tensors, in the Collector's order of random draws, as one TensorDict.
+
+        Per step h: logits = net(s_h); a_h ~ π(·|s_h) by the actor's own distribution (one ``sample()``, as the
+        ProbabilisticActor does under RANDOM exploration); (s_{h+1}, r_h) = env.transition(s_h, a_h, goal).
+        """
+        env, H = self.env, self.env.horizon
+        bs = env.batch_size
+        first = env._reset(None)                       # the env's own start state and task data
+        obs, goal = first.get(self._obs_key), first.get(("task", "goal"))
+        observations, actions, logits_, rewards = [obs], [], [], []
+        for _ in range(H):
+            logits = self._net(obs)
+            action = self._dist_cls(logits=logits, **self._dist_kwargs).sample()
+            obs, reward = env.transition(obs, action, goal)
+            observations.append(obs)
+            actions.append(action)
+            logits_.append(logits)
+            rewards.append(reward)
+        # The Collector resets the env once more when the last step ends every episode; do the same so that
+        # the env's generator (the uniform start) advances exactly as it does there.
+        env._reset(None)
+        full = (*bs, H)
+        dev = obs.device
+        step = torch.arange(H + 1, device=dev).view(1, 1, H + 1, 1).expand(*bs, H + 1, 1)
+        last = step[..., 1:, :] >= H
+        false = torch.zeros(*full, 1, dtype=torch.bool, device=dev)
+        goal_h = goal.unsqueeze(-2).expand(*full, goal.shape[-1])
+
+        def task():
+            return TensorDict(goal=goal_h.clone(), batch_size=full)
+
+        obs_all = torch.stack(observations, dim=-2)                       # [B, D, H + 1, 2]
+        nxt = TensorDict(
+            {self._obs_key: obs_all[..., 1:, :].clone(), "task": task(), "step_count": step[..., 1:, :].clone(),
+             "reward": torch.stack(rewards, dim=-2), "done": last.clone(), "terminated": false.clone(),
+             "truncated": last.clone()},
+            batch_size=full,
+        )
+        return TensorDict(
+            {self._obs_key: obs_all[..., :-1, :].clone(), "task": task(), "step_count": step[..., :-1, :].clone(),
+             "done": false.clone(), "terminated": false.clone(), "truncated": false.clone(),
+             "action": torch.stack(actions, dim=-1), self._param_key: torch.stack(logits_, dim=-2), "next": nxt},
+            batch_size=full, names=[None] * len(bs) + ["time"],
+        )
 
     def close(self) -> None:
-        self.collector.shutdown()
+        if self.collector is not None:
+            self.collector.shutdown()

@@ -60,6 +60,8 @@ class GridNavigationEnv(EnvBase):
         goals: initial goals ``[num_tasks, 2]``; defaults to the origin for every task.
         device: torch device.
         seed: seed of the env's own generator (used by the uniform start distribution).
+        check_actions: check at every step that actions are integer indices in 0..4 (one reduction and, on
+            a GPU, one host sync per step); samplers whose actions are valid by construction may turn it off.
 
     Keys: ``"observation"`` (float32 (x, y)), ``("task", "goal")``, ``"step_count"``; action ``"action"``
     (int64 index 0..4); reward ``("next", "reward")`` of shape ``[..., 1]``.
@@ -80,6 +82,7 @@ class GridNavigationEnv(EnvBase):
         goals: torch.Tensor | Sequence[Sequence[int]] | None = None,
         device: str | torch.device = "cpu",
         seed: int | None = None,
+        check_actions: bool = True,
     ):
         for name, value in (("num_tasks", num_tasks), ("num_trajectories", num_trajectories),
                             ("size", size), ("horizon", horizon)):
@@ -87,6 +90,7 @@ class GridNavigationEnv(EnvBase):
                 raise ValueError(f"env.{name} must be an integer >= 1; got {value!r}.")
         super().__init__(device=device, batch_size=torch.Size([int(num_tasks), int(num_trajectories)]))
         self.size, self.horizon = int(size), int(horizon)
+        self.check_actions = bool(check_actions)
         if isinstance(start, str):
             if start != "uniform":
                 raise ValueError(f"env.start must be 'uniform' or an (x, y) cell; got {start!r}.")
@@ -153,33 +157,57 @@ class GridNavigationEnv(EnvBase):
             obs = torch.tensor(self.start, dtype=torch.float32, device=self.device).expand(*bs, 2).clone()
         return TensorDict(
             observation=obs,
-            task=TensorDict(goal=self.goals.unsqueeze(1).expand(*bs, 2).clone(), batch_size=bs),
+            task=TensorDict(goal=self.goals.unsqueeze(1).expand(*bs, 2).clone(), batch_size=bs, device=self.device),
             step_count=torch.zeros(*bs, 1, dtype=torch.int64, device=self.device),
             batch_size=bs, device=self.device,
         )
 
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict["action"]
+    def transition(self, observation: torch.Tensor, action: torch.Tensor,
+                   goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The dynamics and reward on plain tensors: ``(s', r)`` for cells ``s`` ``[..., 2]`` and actions ``[...]``.
+
+        s' = clip(s + move(a), -size, size) (a move off the grid keeps the agent on the border) and
+        r = exp(-‖s' - s*‖₁) (Section IV). ``_step`` and the direct sampler both use it, so the two agree
+        by construction. Actions are not checked here (``_step`` does).
+        """
+        obs = (observation + self.moves[action]).clamp_(-self.size, self.size)
+        reward = torch.exp(-(obs - goal).abs().sum(-1, keepdim=True))
+        return obs, reward
+
+    def _check_actions(self, action: torch.Tensor) -> None:
         if action.dtype.is_floating_point or action.dtype == torch.bool:
             raise TypeError(
                 f"GridNavigationEnv expects integer action indices 0..{len(ACTIONS) - 1} under 'action'; "
                 f"got dtype {action.dtype}. Use a Categorical (not OneHot) action distribution."
             )
-        if ((action < 0) | (action >= len(ACTIONS))).any():
+        lo, hi = torch.aminmax(action)          # one reduction and one host sync for both bounds
+        if lo < 0 or hi >= len(ACTIONS):
             bad = action[(action < 0) | (action >= len(ACTIONS))].unique().tolist()
             raise ValueError(
                 f"action indices must be in 0..{len(ACTIONS) - 1} "
                 f"(pause, up, down, right, left); got {bad}."
             )
-        # A move that would leave the grid keeps the agent on the border.
-        obs = (tensordict["observation"] + self.moves[action]).clamp_(-self.size, self.size)
+
+    def _step_proc_data(self, next_tensordict_out: TensorDictBase) -> TensorDictBase:
+        # EnvBase.step post-processes every step: reshape the reward to its spec and add missing done keys.
+        # _step already returns the reward as [*batch, 1] and all three done keys, so that is a no-op here
+        # (≈ 20 µs a step; a test checks the two agree); type checks still run when asked for.
+        if self.run_type_checks:
+            return super()._step_proc_data(next_tensordict_out)
+        return next_tensordict_out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict["action"]
+        if self.check_actions:
+            self._check_actions(action)
         goal = tensordict["task", "goal"]
-        reward = torch.exp(-(obs - goal).abs().sum(-1, keepdim=True))
+        obs, reward = self.transition(tensordict["observation"], action, goal)
         step_count = tensordict["step_count"] + 1
         truncated = step_count >= self.horizon
         return TensorDict(
             observation=obs,
-            task=TensorDict(goal=goal, batch_size=tensordict.batch_size),
+            # the sub-tensordict carries the device too: otherwise the outer constructor converts it (≈10 µs)
+            task=TensorDict(goal=goal, batch_size=tensordict.batch_size, device=self.device),
             step_count=step_count,
             reward=reward,
             done=truncated,

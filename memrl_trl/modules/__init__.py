@@ -1,5 +1,7 @@
-"""Policies and task-batched parameter helpers."""
+"""Policies, their action distribution and task-batched parameter helpers."""
 
-from memrl_trl.modules.policy import PolicyNetwork, TaskBatchedLinear, make_policy, stack_params
+from memrl_trl.modules.distributions import InverseCDFCategorical, normalize_logits
+from memrl_trl.modules.policy import DISTRIBUTIONS, PolicyNetwork, TaskBatchedLinear, make_policy, stack_params
 
-__all__ = ["PolicyNetwork", "TaskBatchedLinear", "make_policy", "stack_params"]
+__all__ = ["DISTRIBUTIONS", "InverseCDFCategorical", "PolicyNetwork", "TaskBatchedLinear", "make_policy",
+           "normalize_logits", "stack_params"]

@@ -16,9 +16,12 @@ from torch import nn
 from torchrl.data import Categorical as CategoricalSpec
 from torchrl.modules import ProbabilisticActor
 
-__all__ = ["TaskBatchedLinear", "PolicyNetwork", "make_policy", "stack_params"]
+from memrl_trl.modules.distributions import InverseCDFCategorical
+
+__all__ = ["DISTRIBUTIONS", "TaskBatchedLinear", "PolicyNetwork", "make_policy", "stack_params"]
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
+_ACTIVATION_FNS = {"tanh": torch.tanh, "relu": torch.relu, "elu": nn.functional.elu, "silu": nn.functional.silu}
 
 
 class TaskBatchedLinear(nn.Linear):
@@ -35,9 +38,16 @@ class TaskBatchedLinear(nn.Linear):
                 f"task-stacked parameters have task dims {tuple(lead)} but the input's leading dims are "
                 f"{tuple(x.shape[:p])}; the input batch must start with the parameters' batch (e.g. env [B, D])."
             )
-        xf = x.reshape(*lead, -1, x.shape[-1])
-        y = torch.matmul(xf, w.transpose(-1, -2)) + b.unsqueeze(-2)
-        return y.reshape(*x.shape[:-1], w.shape[-2])
+        # One batched GEMM per layer: flatten the task dims to one and the rest of the batch to rows, and
+        # fuse the bias into it (baddbmm), which beats matmul + add at every size we run (benchmarks/).
+        n = lead.numel()
+        xf = x.reshape(n, -1, x.shape[-1])
+        wt = w.reshape(n, w.shape[-2], w.shape[-1]).transpose(-1, -2)
+        if b is None:
+            y = torch.bmm(xf, wt)
+        else:
+            y = torch.baddbmm(b.reshape(n, 1, b.shape[-1]), xf, wt)
+        return y.view(*x.shape[:-1], w.shape[-2])
 
 
 class PolicyNetwork(nn.Module):
@@ -66,39 +76,74 @@ class PolicyNetwork(nn.Module):
             layers += [TaskBatchedLinear(n_in, n_out), _ACTIVATIONS[activation]()]
         layers.append(TaskBatchedLinear(sizes[-1], num_actions))
         self.net = nn.Sequential(*layers)
+        self._activation = _ACTIVATION_FNS[activation]
+        # plain list (not registered again): the same layer objects, so parameters swapped in by to_module show
+        self._linears = [m for m in self.net if isinstance(m, TaskBatchedLinear)]
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        return self.net(observation / self.obs_scale)
+        x = observation / self.obs_scale
+        w0 = self._linears[0].weight
+        if w0.dim() != 3 or any(m._forward_hooks or m._forward_pre_hooks for m in self.net):
+            return self.net(x)
+        # One task dim (the [B] stacks of the adaptation): the same layers, computed without the per-layer
+        # module calls and reshapes (halves the cost of a policy step at the paper's size, [2, 10]).
+        if x.shape[0] != w0.shape[0]:
+            raise ValueError(
+                f"task-stacked parameters have task dims {(w0.shape[0],)} but the input's leading dims are "
+                f"{(x.shape[0],)}; the input batch must start with the parameters' batch (e.g. env [B, D])."
+            )
+        h = x.reshape(x.shape[0], -1, x.shape[-1])
+        last = len(self._linears) - 1
+        for i, layer in enumerate(self._linears):
+            wt, b = layer.weight.transpose(1, 2), layer.bias
+            h = torch.bmm(h, wt) if b is None else torch.baddbmm(b.unsqueeze(1), h, wt)
+            if i < last:
+                h = self._activation(h)
+        return h.view(*x.shape[:-1], h.shape[-1])
+
+
+#: action distributions of the policy: the same categorical π, sampled differently (see modules/distributions.py)
+DISTRIBUTIONS = {"inverse_cdf": InverseCDFCategorical, "torch": torch.distributions.Categorical}
 
 
 def make_policy(num_actions: int = 5, obs_scale: float = 5.0, hidden: int = 64, depth: int = 2,
-                activation: str = "tanh", seed: int | None = None) -> ProbabilisticActor:
+                activation: str = "tanh", seed: int | None = None, distribution: str = "inverse_cdf",
+                device: str | torch.device | None = None) -> ProbabilisticActor:
     """The paper's softmax MLP policy as a ``ProbabilisticActor`` (reads ``"observation"``, writes ``"action"``).
 
     Args:
         num_actions, obs_scale, hidden, depth, activation: see :class:`PolicyNetwork`.
         seed: if given, the initial weights are drawn from ``torch.manual_seed(seed)`` without
             disturbing the global generator's state afterwards.
+        distribution: ``"inverse_cdf"`` (default) for :class:`~memrl_trl.modules.InverseCDFCategorical`, or
+            ``"torch"`` for ``torch.distributions.Categorical``; both are the same softmax distribution π(·|s; θ),
+            the first samples it several times faster.
+        device: where the parameters live (the env's device); the weights are drawn on the CPU first, so a
+            seed gives the same initial policy on every device.
 
     Returns:
-        a ``ProbabilisticActor`` with a ``torch.distributions.Categorical`` over ``"logits"``.
+        a ``ProbabilisticActor`` with a categorical distribution over ``"logits"``.
 
     >>> actor = make_policy(hidden=16)
     >>> sorted(actor.out_keys)
     ['action', 'logits']
     """
+    if distribution not in DISTRIBUTIONS:
+        raise ValueError(f"policy.distribution must be one of {sorted(DISTRIBUTIONS)}; got {distribution!r}.")
     if seed is not None:
-        with torch.random.fork_rng():
+        with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             net = PolicyNetwork(num_actions, obs_scale, hidden, depth, activation)
     else:
         net = PolicyNetwork(num_actions, obs_scale, hidden, depth, activation)
+    if device is not None:
+        net = net.to(device)
     return ProbabilisticActor(
         TensorDictModule(net, in_keys=["observation"], out_keys=["logits"]),
         in_keys=["logits"],
         out_keys=["action"],
-        spec=CategoricalSpec(num_actions),
-        distribution_class=torch.distributions.Categorical,
+        spec=CategoricalSpec(num_actions, device=device),
+        distribution_class=DISTRIBUTIONS[distribution],
         return_log_prob=False,
     )
 

@@ -1,0 +1,100 @@
+"""A categorical distribution that is cheap for the policy's few actions: inverse-CDF sampling.
+
+π(a|s; θ) of the paper is a softmax over 5 moves. ``torch.distributions.Categorical`` samples it with
+``torch.multinomial`` and normalises with ``logsumexp``/``softmax``, whose CPU kernels are slow along a
+last dim of size 5 (one thread, a ``[64, 100]`` batch: building the distribution and sampling it takes
+≈ 1.7 ms, against ≈ 0.16 ms here; the torchrl-0.15 notes, §3). :class:`InverseCDFCategorical` is the same
+distribution with
+
+* normalisation ``log p = l - m - log Σ exp(l - m)`` (m = max l), which is a few elementwise kernels, done
+  only when ``logits``/``probs``/``log_prob`` are asked for (sampling does not need it), and
+* sampling by inverting the CDF: with weights e_j = exp(l_j - m), F_k = Σ_{j≤k} e_j and u ~ U[0, 1),
+  a = #{k : F_k ≤ u·F_n}. P(a = k) = e_k / F_n = π(k), exactly as for ``Categorical`` (tests compare the
+  empirical frequencies with π); since u·F_n < F_n, a ≤ n - 1 (a clamp guards float rounding).
+
+It subclasses ``Categorical``, so ``log_prob``, ``entropy``, ``mode`` and every TorchRL consumer behave as
+before; only the arithmetic of normalising and sampling changes.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch.distributions import Categorical
+from torch.distributions.utils import lazy_property
+
+__all__ = ["InverseCDFCategorical", "normalize_logits"]
+
+
+def normalize_logits(logits: torch.Tensor) -> torch.Tensor:
+    """``logits - logsumexp(logits, -1)``, written with elementwise kernels (fast along a short last dim)."""
+    m = logits.detach().amax(-1, keepdim=True)
+    shifted = logits - m
+    return shifted - shifted.exp().sum(-1, keepdim=True).log()
+
+
+class InverseCDFCategorical(Categorical):
+    """``torch.distributions.Categorical`` over ``logits`` (or ``probs``), sampled by inverse CDF.
+
+    Args:
+        logits: unnormalised log-probabilities ``[..., n]``.
+        probs: probabilities ``[..., n]`` (instead of ``logits``).
+        validate_args: as for torch distributions; ``None`` keeps torch's default.
+
+    Sampling draws exactly one ``torch.rand`` of shape ``[*sample_shape, *batch_shape, 1]`` per call from the
+    default generator (of the logits' device), so a seeded run is reproducible.
+
+    >>> d = InverseCDFCategorical(logits=torch.tensor([0.0, 0.0, 10.0]))
+    >>> int(d.sample())
+    2
+    """
+
+    def __init__(self, probs: torch.Tensor | None = None, logits: torch.Tensor | None = None,
+                 validate_args: bool | None = None):
+        if (probs is None) == (logits is None):
+            raise ValueError("InverseCDFCategorical takes exactly one of `probs` or `logits`.")
+        if logits is None:
+            # probs: keep torch's own handling (normalisation by the sum, argument checks)
+            super().__init__(probs=probs, validate_args=validate_args)
+            return
+        if logits.dim() < 1:
+            raise ValueError("`logits` parameter must be at least one-dimensional.")
+        # Normalising is deferred to the first use of ``logits``/``probs``: sampling does not need it.
+        self._raw_logits = logits
+        self._param = logits
+        self._num_events = logits.size()[-1]
+        batch_shape = logits.size()[:-1] if logits.ndimension() > 1 else torch.Size()
+        # Categorical.__init__ would normalise with logsumexp; go to Distribution.__init__ directly.
+        super(Categorical, self).__init__(batch_shape, validate_args=validate_args)
+
+    @lazy_property
+    def logits(self) -> torch.Tensor:
+        if "_raw_logits" in self.__dict__:
+            return normalize_logits(self._raw_logits)
+        return super().logits          # built from probs
+
+    @lazy_property
+    def probs(self) -> torch.Tensor:
+        # Categorical computes this by softmax; exp of the normalised logits is the same value for much less.
+        return self.logits.exp()
+
+    @property
+    def deterministic_sample(self) -> torch.Tensor:
+        """The most likely action (what TorchRL's DETERMINISTIC exploration type takes)."""
+        return self.mode
+
+    def expand(self, batch_shape, _instance=None):
+        new = self._get_checked_instance(InverseCDFCategorical, _instance)
+        self.logits  # noqa: B018  (materialise the lazy logits that Categorical.expand copies)
+        return super().expand(batch_shape, _instance=new)
+
+    def sample(self, sample_shape: torch.Size | tuple = ()) -> torch.Tensor:
+        sample_shape = torch.Size(sample_shape)
+        if "_raw_logits" in self.__dict__ and "probs" not in self.__dict__:
+            raw = self._raw_logits.detach()
+            cdf = (raw - raw.amax(-1, keepdim=True)).exp().cumsum(-1)   # unnormalised weights, F_n = their sum
+        else:
+            cdf = self.probs.detach().cumsum(-1)
+        shape = sample_shape + cdf.shape[:-1] + (1,)
+        u = torch.rand(shape, dtype=cdf.dtype, device=cdf.device) * cdf[..., -1:]
+        # #{k : F_k <= u}; u < F_n, so the count is at most n - 1 (the clamp only guards float rounding).
+        return (cdf <= u).sum(-1).clamp_max_(self._num_events - 1)
