@@ -80,8 +80,9 @@ class ProximalAscent:
         leaves = list(theta.values(True, True))
         nb = theta.batch_dims
         opt = self.optimizer(leaves, lr=self.beta) if self.optimizer is not None else None
-        active = torch.ones(theta.batch_size, dtype=torch.bool)
-        taken = torch.zeros(theta.batch_size, dtype=torch.long)
+        dev = leaves[0].device if leaves else None      # the per-task bookkeeping lives with θ (CPU or GPU)
+        active = torch.ones(theta.batch_size, dtype=torch.bool, device=dev)
+        taken = torch.zeros(theta.batch_size, dtype=torch.long, device=dev)
         history = []
         for _ in range(K):
             out = objective(theta)
@@ -93,7 +94,9 @@ class ProximalAscent:
             if not active.any():
                 break
             with torch.no_grad():
-                if opt is None:
+                if opt is None and bool(active.all()):
+                    torch._foreach_add_(leaves, list(grads), alpha=-self.beta)   # every task steps: one fused call
+                elif opt is None:
                     for p, g in zip(leaves, grads):
                         p.sub_(self.beta * _per_leaf(active, p, nb) * g)
                 else:

@@ -18,6 +18,8 @@ from torch.distributions import Categorical
 from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType
 
+from memrl_trl.modules.distributions import InverseCDFCategorical
+
 __all__ = ["BACKENDS", "TrajectorySampler"]
 
 BACKENDS = ("collector", "direct")
@@ -115,10 +117,11 @@ class TrajectorySampler:
         bs = env.batch_size
         first = env._reset(None)                       # the env's own start state and task data
         obs, goal = first.get(self._obs_key), first.get(("task", "goal"))
+        net, draw = self._net, self._draw
         observations, actions, logits_, rewards = [obs], [], [], []
         for _ in range(H):
-            logits = self._net(obs)
-            action = self._dist_cls(logits=logits, **self._dist_kwargs).sample()
+            logits = net(obs)
+            action = draw(logits)
             obs, reward = env.transition(obs, action, goal)
             observations.append(obs)
             actions.append(action)
@@ -129,27 +132,33 @@ class TrajectorySampler:
         env._reset(None)
         full = (*bs, H)
         dev = obs.device
-        step = torch.arange(H + 1, device=dev).view(1, 1, H + 1, 1).expand(*bs, H + 1, 1)
-        last = step[..., 1:, :] >= H
+        step = torch.arange(H + 1, device=dev).view(H + 1, 1).expand(*bs, H + 1, 1)
+        done = step[..., 1:, :] >= H
         false = torch.zeros(*full, 1, dtype=torch.bool, device=dev)
         goal_h = goal.unsqueeze(-2).expand(*full, goal.shape[-1])
-
-        def task():
-            return TensorDict(goal=goal_h.clone(), batch_size=full)
-
-        obs_all = torch.stack(observations, dim=-2)                       # [B, D, H + 1, 2]
         nxt = TensorDict(
-            {self._obs_key: obs_all[..., 1:, :].clone(), "task": task(), "step_count": step[..., 1:, :].clone(),
-             "reward": torch.stack(rewards, dim=-2), "done": last.clone(), "terminated": false.clone(),
-             "truncated": last.clone()},
-            batch_size=full,
+            {self._obs_key: torch.stack(observations[1:], dim=-2), "task": {"goal": goal_h.clone()},
+             "step_count": step[..., 1:, :].clone(), "reward": torch.stack(rewards, dim=-2), "done": done,
+             "terminated": false, "truncated": done.clone()},
+            batch_size=full, device=dev,
         )
-        return TensorDict(
-            {self._obs_key: obs_all[..., :-1, :].clone(), "task": task(), "step_count": step[..., :-1, :].clone(),
-             "done": false.clone(), "terminated": false.clone(), "truncated": false.clone(),
-             "action": torch.stack(actions, dim=-1), self._param_key: torch.stack(logits_, dim=-2), "next": nxt},
-            batch_size=full, names=[None] * len(bs) + ["time"],
+        out = TensorDict(
+            {self._obs_key: torch.stack(observations[:-1], dim=-2), "task": {"goal": goal_h.clone()},
+             "step_count": step[..., :-1, :].clone(), "done": false.clone(), "terminated": false.clone(),
+             "truncated": false.clone(), "action": torch.stack(actions, dim=-1),
+             self._param_key: torch.stack(logits_, dim=-2), "next": nxt},
+            batch_size=full, device=dev,
         )
+        # the Collector's batches carry no device and name the time dim; so do these
+        out.clear_device_()
+        out.names = [None] * len(bs) + ["time"]
+        return out
+
+    def _draw(self, logits: torch.Tensor) -> torch.Tensor:
+        """a ~ π(·|s) from the policy's own distribution class (its sample(), as under RANDOM exploration)."""
+        if self._dist_cls is InverseCDFCategorical and not self._dist_kwargs:
+            return InverseCDFCategorical.sample_logits(logits)          # the same draw, no object built
+        return self._dist_cls(logits=logits, **self._dist_kwargs).sample()
 
     def close(self) -> None:
         if self.collector is not None:

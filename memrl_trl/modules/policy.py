@@ -83,10 +83,11 @@ class PolicyNetwork(nn.Module):
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         x = observation / self.obs_scale
         w0 = self._linears[0].weight
-        if w0.dim() != 3 or any(m._forward_hooks or m._forward_pre_hooks for m in self.net):
+        if w0.dim() != 3:
             return self.net(x)
-        # One task dim (the [B] stacks of the adaptation): the same layers, computed without the per-layer
-        # module calls and reshapes (halves the cost of a policy step at the paper's size, [2, 10]).
+        # One task dim (the [B] stacks of the adaptation): the same layers' arithmetic, computed here without
+        # the per-layer module calls and reshapes (a third of a policy step at the paper's size, [2, 10]).
+        # The sub-layers' forward hooks, if anyone registers some, therefore run only for unstacked parameters.
         if x.shape[0] != w0.shape[0]:
             raise ValueError(
                 f"task-stacked parameters have task dims {(w0.shape[0],)} but the input's leading dims are "
