@@ -19,6 +19,10 @@ resume: true               # a run dir that holds a checkpoint continues from it
 progress: true             # tqdm progress bar on stderr
 exact: false               # true: inner and outer gradients from the exact DP objective J_i (tabular envs)
                            # instead of sampled trajectories, to compare algorithms free of sampling noise
+device: cpu                # cpu or cuda[:i]: env, policy, batches and inner updates all live there
+sampler_backend: collector # collector (TorchRL Collector) or direct: the same batches from the same seeds,
+                           # without the per-step TensorDict machinery (~2x faster per meta-iteration at D=10)
+num_threads: null          # torch.set_num_threads for the run; null keeps torch's default
 
 hydra:
   run:

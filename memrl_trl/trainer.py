@@ -67,6 +67,14 @@ def _instantiate(node, **kwargs):
         raise
 
 
+def _check_device(cfg: DictConfig) -> None:
+    """The run's device (top-level ``device``, read by ``env.device``): env, policy, batches, inner updates."""
+    device = str(cfg.env.get("device", cfg.get("device", "cpu")))
+    if torch.device(device).type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={device} was asked for but torch sees no CUDA device "
+                         f"(torch {torch.__version__}); run with device=cpu or install a CUDA build of torch.")
+
+
 def build(cfg: DictConfig) -> dict:
     """Instantiate every component of a run from ``cfg`` (raises on bad input before anything runs).
 
@@ -74,16 +82,23 @@ def build(cfg: DictConfig) -> dict:
     ``train_sampler``, ``eval_sampler``, ``eval_goals`` and ``task_rng``.
     """
     _check_run_config(cfg)
+    _check_device(cfg)
+    if cfg.get("num_threads"):
+        torch.set_num_threads(int(cfg.num_threads))
     torch.manual_seed(cfg.seed)
     tasks = _instantiate(cfg.tasks)
     make_env = _instantiate(cfg.env)
     eval_goals = tasks.eval_goals()
     train_env = make_env(num_tasks=cfg.algo.meta_batch_size, seed=cfg.seed)
     eval_env = make_env(num_tasks=len(eval_goals), goals=eval_goals, seed=cfg.seed + 1)
-    policy = _instantiate(cfg.policy, num_actions=len(ACTIONS), obs_scale=float(train_env.size), seed=cfg.seed)
+    # the policy lives where the env does (env.device, which the config sets from the top-level `device`)
+    policy = _instantiate(cfg.policy, num_actions=len(ACTIONS), obs_scale=float(train_env.size), seed=cfg.seed,
+                          device=str(train_env.device))
     algo = _instantiate(cfg.algo)(policy=policy, inner=_instantiate(cfg.inner))
     tabular = TabularGrid.from_env(train_env, gamma=cfg.gamma)
-    train_sampler, eval_sampler = TrajectorySampler(train_env, policy), TrajectorySampler(eval_env, policy)
+    backend = cfg.get("sampler_backend", "collector")
+    train_sampler = TrajectorySampler(train_env, policy, backend=backend)
+    eval_sampler = TrajectorySampler(eval_env, policy, backend=backend)
     if cfg.get("exact", False):
         # exact=true: algorithms draw exact J_i (and its gradients) from the DP oracle instead of samples;
         # the samplers stay inside it for the sampled diagnostics.
@@ -132,6 +147,8 @@ class _Run:
             "algo": self.algo.state_dict(),
             "rng": {
                 "torch": torch.get_rng_state(),
+                # on a GPU the policy samples from the CUDA generator: keep it too, for an exact resume
+                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_initialized() else None,
                 "tasks": p["task_rng"].get_state(),
                 "train_env": p["train_env"].rng.get_state(),
                 "eval_env": p["eval_env"].rng.get_state(),
@@ -145,6 +162,8 @@ class _Run:
         self.iteration = state["iteration"]
         self.algo.load_state_dict(state["algo"])
         torch.set_rng_state(state["rng"]["torch"])
+        if state["rng"].get("cuda") is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(state["rng"]["cuda"])
         p["task_rng"].set_state(state["rng"]["tasks"])
         p["train_env"].rng.set_state(state["rng"]["train_env"])
         p["eval_env"].rng.set_state(state["rng"]["eval_env"])

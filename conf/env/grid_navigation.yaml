@@ -8,4 +8,4 @@ horizon: 20            # H, open in the paper: the farthest goal is 8 moves from
                        # leave time to reach it and collect reward there; also the size used in benchmarks
 start: [0, 0]          # open in the paper: a fixed start at the centre, so that the greedy path of each
                        # adapted policy is one line, as drawn in the paper's Figure 1; or "uniform"
-device: cpu
+device: ${device}      # the run's top-level device

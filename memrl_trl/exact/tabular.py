@@ -72,19 +72,25 @@ class TabularGrid:
 
     def rewards(self, goals: torch.Tensor) -> torch.Tensor:
         """r_i(s, a) = exp(-‖f(s, a) - goal_i‖₁) for goals ``[*T, 2]``: ``[*T, S, A]``."""
-        g = torch.as_tensor(goals, dtype=torch.float32)
+        g = torch.as_tensor(goals, dtype=torch.float32).to(self.next_coords.device)
         return torch.exp(-(self.next_coords - g[..., None, None, :]).abs().sum(-1))
 
     def policy_probs(self, actor, params: TensorDictBase | None = None) -> torch.Tensor:
-        """π(·|s; θ) at every state: ``[S, A]``, or ``[B, S, A]`` for task-stacked params ``[B]``."""
-        obs = self.states
+        """π(·|s; θ) at every state: ``[S, A]``, or ``[B, S, A]`` for task-stacked params ``[B]``.
+
+        The policy runs where its parameters live (e.g. a GPU); the probabilities come back to the CPU, where
+        this small DP runs, through a differentiable copy, so exact gradients still reach θ.
+        """
+        source = params.values(True, True) if params is not None else actor.parameters()
+        device = next(iter(source), self.states).device
+        obs = self.states.to(device)
         if params is not None and params.batch_size:
             obs = obs.expand(*params.batch_size, *obs.shape)
         td = TensorDict(observation=obs, batch_size=obs.shape[:-1])
         if params is None:
-            return actor.get_dist(td).probs
+            return actor.get_dist(td).probs.to(self.states.device)
         with params.to_module(actor, preserve_module_state=False):
-            return actor.get_dist(td).probs
+            return actor.get_dist(td).probs.to(self.states.device)
 
     def expected_return(self, probs: torch.Tensor, goals: torch.Tensor,
                         time_dependent: bool = False) -> torch.Tensor:
