@@ -48,10 +48,11 @@ class MultiTask(PolicyGradientMeta):
         theta = self.w.data.expand(sampler.num_tasks)
         grad, diag = self.per_task_gradient(sampler, theta)
         direction = grad.mean(0)
+        adaptation = no_adaptation(theta.clone(), diag, grad)    # θ̃ = w before this update (theta is a view)
         self.apply_direction(direction)
         metrics = {
             "train/pre_adaptation_return": float(diag["return"].mean()),
             "train/inner_steps": 0.0,
             "train/meta_grad_norm": td_norm(direction),
         }
-        return MetaStep(adaptation=no_adaptation(theta, diag, grad), meta_gradient=direction, metrics=metrics)
+        return MetaStep(adaptation=adaptation, meta_gradient=direction, metrics=metrics)
