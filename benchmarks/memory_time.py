@@ -167,6 +167,20 @@ def run_one(ctx, spec: dict, timeout: float) -> dict:
     return result
 
 
+def _pool(rounds: list[dict]) -> dict:
+    """One result from several rounds of the same measurement: median peak, median over all timed iterations."""
+    ok = [r for r in rounds if "error" not in r]
+    if not ok:
+        return rounds[0]
+    out = dict(ok[0])
+    out["peak_mb"] = statistics.median(r["peak_mb"] for r in ok)
+    out["times_s"] = [t for r in ok for t in r["times_s"]] or [r["first_s"] for r in ok]
+    out["median_s"] = statistics.median(out["times_s"])
+    if len(rounds) > 1:
+        out["rounds"] = [{k: r.get(k) for k in ("peak_mb", "median_s", "first_s", "error")} for r in rounds]
+    return out
+
+
 def _machine(device: str, threads: int) -> dict:
     import torch
 
@@ -253,6 +267,36 @@ def check_targets(results: list[dict], width: int = 1024) -> dict:
     return out
 
 
+def markdown(report: dict) -> str:
+    """The report as markdown: command, machine, method, the table and the targets."""
+    m, st = report["machine"], report["setting"]
+    targets = "\n".join(f"- `{k}`: {v:.3g}" if isinstance(v, float) else f"- `{k}`: {v}"
+                         for k, v in report["targets"].items() if k != "width")
+    gpu = ", " + m["gpu"] if "gpu" in m else ""
+    return f"""# Memory and time of one meta-iteration
+
+Command: `python benchmarks/{report["command"]}` ({report["total_s"] / 60:.1f} min in all).
+
+Machine: {m.get("cpu")}, {m.get("cpu_count")} cores, {m.get("mem_total_gb", "?")} GB RAM, {m["platform"]},
+torch {m["torch"]}, `torch.set_num_threads({m["threads"]})`, device `{m["device"]}`{gpu};
+code at `{m.get("git", "?")}`.
+
+Setting: the paper's grid task, B={st["num_tasks"]} tasks, D={st["trajectories"]} trajectories,
+H={st["horizon"]}, policy with {st["depth"]} hidden layers of the given width, β={st["beta"]}, each algorithm
+with its conf/algo defaults. Peak memory: one meta-iteration in a fresh process, peak RSS (VmHWM, reset just
+before the iteration) above the RSS of the same process idle just before it, with
+`MALLOC_MMAP_THRESHOLD_={st["malloc_mmap_threshold"]}`. Time: median of {st["repeats"]} further
+meta-iterations ({st["large_repeats"]} at width >= {st["large_width"]}), each from the same initial w,
+pooled over {st.get("rounds", 1)} interleaved round(s) of the whole grid (median peak over rounds).
+
+{table(report["results"])}
+
+Targets at width {report["targets"].get("width")}:
+
+{targets}
+"""
+
+
 def plot(results: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -294,6 +338,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--large-width", type=int, default=4096,
                         help="widths >= this get --large-repeats timed iterations instead")
     parser.add_argument("--large-repeats", type=int, default=1)
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="run the whole grid this many times, interleaved, and pool the rounds (medians): on a "
+                             "shared machine, load changes over minutes, and interleaving spreads it over algorithms")
     parser.add_argument("--trajectories", type=int, default=10, help="D, trajectories per task (paper: 10)")
     parser.add_argument("--horizon", type=int, default=20, help="H (conf/env default: 20)")
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads in each measurement")
@@ -313,19 +360,22 @@ def main(argv=None) -> dict:
     specs = [dict(algo=a, width=w, K=k, device=args.device, threads=args.threads, trajectories=args.trajectories,
                   horizon=args.horizon, repeats=args.large_repeats if w >= args.large_width else repeats)
              for w in widths for k in steps for a in args.algos]
-    results = []
+    rounds: list[list[dict]] = [[] for _ in specs]
     start = time.perf_counter()
-    for i, spec in enumerate(specs):
-        r = run_one(ctx, spec, args.timeout)
-        results.append(r)
-        msg = r.get("error") or f"peak {r['peak_mb']:8.1f} MB  median {1000 * r['median_s']:9.1f} ms"
-        print(f"[{i + 1:3d}/{len(specs)}] {spec['algo']:9s} width {spec['width']:5d} K {spec['K']:2d}: {msg}",
-              flush=True)
+    n = len(specs) * args.rounds
+    for rnd in range(args.rounds):
+        for i, spec in enumerate(specs):
+            r = run_one(ctx, spec, args.timeout)
+            rounds[i].append(r)
+            msg = r.get("error") or f"peak {r['peak_mb']:8.1f} MB  median {1000 * r['median_s']:9.1f} ms"
+            print(f"[{rnd * len(specs) + i + 1:3d}/{n}] {spec['algo']:9s} width {spec['width']:5d} "
+                  f"K {spec['K']:2d}: {msg}", flush=True)
+    results = [_pool(rs) for rs in rounds]
     total = time.perf_counter() - start
     report = {
         "machine": _machine(args.device, args.threads),
         "setting": {"num_tasks": 2, "trajectories": args.trajectories, "horizon": args.horizon, "depth": 2,
-                    "beta": 0.02, "repeats": repeats, "large_width": args.large_width,
+                    "beta": 0.02, "repeats": repeats, "rounds": args.rounds, "large_width": args.large_width,
                     "large_repeats": args.large_repeats, "malloc_mmap_threshold": os.environ["MALLOC_MMAP_THRESHOLD_"],
                     "quick": args.quick},
         "command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
@@ -336,6 +386,7 @@ def main(argv=None) -> dict:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.name}.json").write_text(json.dumps(report, indent=2))
     plot(results, args.out / f"{args.name}.png")
+    (args.out / f"{args.name}.md").write_text(markdown(report))
     print()
     print(table(results))
     print()
