@@ -111,5 +111,6 @@ def no_adaptation(theta: TensorDictBase, diag: TensorDictBase, grad: TensorDictB
     nb = theta.batch_dims
     gnorm = torch.sqrt(sum(g.pow(2).flatten(nb).sum(-1) for g in grad.values(True, True)))
     history = TensorDict.stack([diag.clone().set("grad_norm", gnorm)])
-    return AdaptationResult(theta=theta.detach(), steps=torch.zeros(theta.batch_size, dtype=torch.long),
+    return AdaptationResult(theta=theta.detach(), steps=torch.zeros(theta.batch_size, dtype=torch.long,
+                                                                     device=gnorm.device),
                             grad_norm=gnorm, history=history)

@@ -132,10 +132,11 @@ class MAML(PolicyGradientMeta):
         B = source.num_tasks
         theta = w.expand(B) if w.batch_dims == 0 else w
         keys = list(theta.keys(True, True))
-        active = torch.ones(B, dtype=torch.bool)
-        taken = torch.zeros(B, dtype=torch.long)
+        dev = theta.get(keys[0]).device                  # the per-task bookkeeping lives with θ (CPU or GPU)
+        active = torch.ones(B, dtype=torch.bool, device=dev)
+        taken = torch.zeros(B, dtype=torch.long, device=dev)
         history = []
-        gnorm = torch.zeros(B)
+        gnorm = torch.zeros(B, device=dev)
         for _ in range(K):
             value, diag = self.inner_objective(source, theta)
             leaves = [theta.get(k) for k in keys]
