@@ -43,7 +43,9 @@ def _per_leaf(mask: torch.Tensor, p: torch.Tensor, batch_dims: int) -> torch.Ten
 
 
 def _per_task_norm(grads: list[torch.Tensor], batch_dims: int) -> torch.Tensor:
-    return torch.sqrt(sum(g.pow(2).flatten(batch_dims).sum(-1) for g in grads))
+    # A norm reduction, not g.pow(2).flatten(...): that makes a θ-sized temporary, and flatten copies the
+    # non-contiguous gradients of transposed weights once more (benchmarks/memory_time.py).
+    return torch.sqrt(sum(torch.linalg.vector_norm(g, dim=tuple(range(batch_dims, g.dim()))).square() for g in grads))
 
 
 class ProximalAscent:

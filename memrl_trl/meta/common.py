@@ -18,12 +18,18 @@ from memrl_trl.exact.oracle import is_exact
 from memrl_trl.meta.base import MetaAlgorithm
 from memrl_trl.objectives.policy_gradient import PolicyGradientLoss
 
-__all__ = ["PolicyGradientMeta", "like", "no_adaptation", "task_objective", "td_norm"]
+__all__ = ["PolicyGradientMeta", "like", "no_adaptation", "per_task_norm", "task_objective", "td_norm"]
 
 
 def td_norm(td: TensorDictBase) -> float:
     """Euclidean norm over all leaves of a TensorDict."""
-    return float(torch.sqrt(sum(v.pow(2).sum() for v in td.values(True, True))))
+    return float(torch.sqrt(sum(torch.linalg.vector_norm(v).square() for v in td.values(True, True))))
+
+
+def per_task_norm(tensors, batch_dims: int) -> torch.Tensor:
+    """Per-task Euclidean norm over leaves ``[*T, ...]`` (a reduction: no θ-sized temporaries)."""
+    return torch.sqrt(sum(torch.linalg.vector_norm(t, dim=tuple(range(batch_dims, t.dim()))).square()
+                          for t in tensors))
 
 
 def like(td: TensorDictBase, tensors, batch_size=None) -> TensorDictBase:
@@ -108,8 +114,7 @@ class PolicyGradientMeta(MetaAlgorithm):
 
 def no_adaptation(theta: TensorDictBase, diag: TensorDictBase, grad: TensorDictBase) -> AdaptationResult:
     """An :class:`AdaptationResult` for a step with no inner loop (θ̃ = w), so the trainer's metrics still work."""
-    nb = theta.batch_dims
-    gnorm = torch.sqrt(sum(g.pow(2).flatten(nb).sum(-1) for g in grad.values(True, True)))
+    gnorm = per_task_norm(grad.values(True, True), theta.batch_dims)
     history = TensorDict.stack([diag.clone().set("grad_norm", gnorm)])
     return AdaptationResult(theta=theta.detach(), steps=torch.zeros(theta.batch_size, dtype=torch.long,
                                                                      device=gnorm.device),

@@ -40,7 +40,7 @@ from tensordict import TensorDict, TensorDictBase
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
 from memrl_trl.exact.oracle import is_exact
 from memrl_trl.meta.base import MetaStep
-from memrl_trl.meta.common import PolicyGradientMeta, like, td_norm
+from memrl_trl.meta.common import PolicyGradientMeta, like, per_task_norm, td_norm
 from memrl_trl.objectives.policy_gradient import discounted_reward_to_go
 
 __all__ = ["MAML", "dice_surrogate", "magic_box"]
@@ -141,7 +141,7 @@ class MAML(PolicyGradientMeta):
             value, diag = self.inner_objective(source, theta)
             leaves = [theta.get(k) for k in keys]
             grads = torch.autograd.grad(value.sum(), leaves, create_graph=create_graph)
-            gnorm = torch.sqrt(sum(g.detach().pow(2).flatten(1).sum(-1) for g in grads))
+            gnorm = per_task_norm([g.detach() for g in grads], 1)
             history.append(diag.set("grad_norm", gnorm))
             active = active & (gnorm > self.inner.nu)
             if not active.any():
