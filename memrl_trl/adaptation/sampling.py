@@ -28,10 +28,12 @@ BACKENDS = ("collector", "direct")
 def _direct_parts(env, policy) -> tuple[torch.nn.Module, str, str, type, dict]:
     """The network, its in/out keys and the distribution of a ``make_policy``-style actor, or a clear error."""
     fix = ("backend='direct' runs policies built like memrl_trl.modules.make_policy (one TensorDictModule that maps "
-           "the observation to categorical logits, then a categorical ProbabilisticActor) on envs with a "
-           "transition(observation, action, goal) method; use backend='collector' for other policies or envs.")
-    if not callable(getattr(env, "transition", None)) or not hasattr(env, "horizon"):
-        raise TypeError(f"{type(env).__name__} has no transition() method. {fix}")
+           "the observation to categorical logits, then a categorical ProbabilisticActor) on envs with "
+           "transition(observation, action, goal) and advance_reset_rng() methods, like GridNavigationEnv; use "
+           "backend='collector' for other policies or envs.")
+    if not all(callable(getattr(env, name, None)) for name in ("transition", "advance_reset_rng")) \
+            or not hasattr(env, "horizon"):
+        raise TypeError(f"{type(env).__name__} has no transition()/advance_reset_rng() methods. {fix}")
     inner = getattr(policy, "module", None)
     modules = list(inner) if isinstance(inner, torch.nn.ModuleList) else []
     if len(modules) != 2 or not isinstance(modules[0], TensorDictModule) \
@@ -74,9 +76,9 @@ class TrajectorySampler:
         self.collector = None
         if backend == "direct":
             self._net, self._obs_key, self._param_key, self._dist_cls, self._dist_kwargs = _direct_parts(env, policy)
-            # A Collector resets its env once when it is built; so does this backend, which keeps the env's
-            # generator (the uniform start) in step with the Collector's.
-            env._reset(None)
+            # A Collector resets its env once when it is built; this backend consumes the env's generator (the
+            # uniform start) the same way, which keeps it in step with the Collector's.
+            env.advance_reset_rng()
             return
         self.collector = Collector(
             env, policy,
@@ -127,9 +129,9 @@ class TrajectorySampler:
             actions.append(action)
             logits_.append(logits)
             rewards.append(reward)
-        # The Collector resets the env once more when the last step ends every episode; do the same so that
-        # the env's generator (the uniform start) advances exactly as it does there.
-        env._reset(None)
+        # The Collector resets the env once more when the last step ends every episode; advance the env's
+        # generator (the uniform start) as that reset does.
+        env.advance_reset_rng()
         full = (*bs, H)
         dev = obs.device
         step = torch.arange(H + 1, device=dev).view(H + 1, 1).expand(*bs, H + 1, 1)

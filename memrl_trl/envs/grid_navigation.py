@@ -101,6 +101,8 @@ class GridNavigationEnv(EnvBase):
         self._make_specs()
         self.register_buffer("moves", ACTIONS.to(self.device))
         self.register_buffer("goals", torch.zeros(int(num_tasks), 2, device=self.device))
+        start_cell = (0, 0) if self.start == "uniform" else self.start
+        self.register_buffer("start_cell", torch.tensor(start_cell, dtype=torch.float32, device=self.device))
         if goals is not None:
             self.set_task(goals)
         self.set_seed(seed)
@@ -149,12 +151,25 @@ class GridNavigationEnv(EnvBase):
         if seed is not None:
             self.rng.manual_seed(seed)
 
+    def _draw_starts(self) -> torch.Tensor:
+        """Start cells ``[*batch, 2]`` on the CPU generator (the only randomness of a reset)."""
+        return torch.randint(-self.size, self.size + 1, (*self.batch_size, 2), generator=self.rng)
+
+    def advance_reset_rng(self) -> None:
+        """Consume the env's generator exactly as one reset does, without building its tensordict.
+
+        The direct sampler calls it where a Collector would reset the env (at construction and after the last
+        step of a batch), so both backends see the same start cells from the same seed.
+        """
+        if self.start == "uniform":
+            self._draw_starts()
+
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         bs = self.batch_size
         if self.start == "uniform":
-            obs = torch.randint(-self.size, self.size + 1, (*bs, 2), generator=self.rng).float().to(self.device)
+            obs = self._draw_starts().float().to(self.device)
         else:
-            obs = torch.tensor(self.start, dtype=torch.float32, device=self.device).expand(*bs, 2).clone()
+            obs = self.start_cell.expand(*bs, 2).clone()
         return TensorDict(
             observation=obs,
             task=TensorDict(goal=self.goals.unsqueeze(1).expand(*bs, 2).clone(), batch_size=bs, device=self.device),

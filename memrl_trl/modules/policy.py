@@ -94,12 +94,11 @@ class PolicyNetwork(nn.Module):
                 f"{(x.shape[0],)}; the input batch must start with the parameters' batch (e.g. env [B, D])."
             )
         h = x.reshape(x.shape[0], -1, x.shape[-1])
-        last = len(self._linears) - 1
-        for i, layer in enumerate(self._linears):
-            wt, b = layer.weight.transpose(1, 2), layer.bias
-            h = torch.bmm(h, wt) if b is None else torch.baddbmm(b.unsqueeze(1), h, wt)
-            if i < last:
-                h = self._activation(h)
+        *hidden, last = self._linears
+        act = self._activation
+        for layer in hidden:
+            h = act(torch.baddbmm(layer.bias.unsqueeze(1), h, layer.weight.transpose(1, 2)))
+        h = torch.baddbmm(last.bias.unsqueeze(1), h, last.weight.transpose(1, 2))
         return h.view(*x.shape[:-1], h.shape[-1])
 
 
