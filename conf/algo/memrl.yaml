@@ -7,3 +7,4 @@ meta_batch_size: 2     # B, tasks per iteration (paper: 2)
 gamma: ${gamma}
 baseline: none         # "none" (paper) or "leave_one_out" variance reduction in the inner estimator
 meta_optimizer: null   # null: step 8 as written; or e.g. {_target_: torch.optim.Adam, _partial_: true}
+entropy_coeff: 0.0     # c: optional entropy bonus c·Ĥ in the inner objective (0: the paper's F̃ as written)

@@ -41,13 +41,15 @@ class MEMRL(MetaAlgorithm):
         baseline: variance-reduction baseline of the inner estimator (``"none"`` in the paper).
         meta_optimizer: ``None`` for step 8 as written, or a ``torch.optim`` class / partial taking
             ``(params, lr=alpha)`` that receives -mean_i λ(θ̃_i - w) as the gradient of w.
+        entropy_coeff: c ≥ 0, an optional entropy bonus c·Ĥ_i(θ) added to the inner objective F̃_i
+            (:class:`~memrl_trl.objectives.MoreauProximalLoss`); 0 (the paper) leaves F̃ as written.
     """
 
     name = "memrl"
 
     def __init__(self, policy, inner: ProximalAscent, lam: float = 2.0, alpha: float = 0.1,
                  meta_batch_size: int = 2, gamma: float = 0.99, baseline: str = "none",
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, entropy_coeff: float = 0.0):
         super().__init__(policy, meta_batch_size)
         if not alpha > 0:
             raise ValueError(f"algo.alpha (the meta step size α) must be > 0; got {alpha!r}.")
@@ -56,7 +58,7 @@ class MEMRL(MetaAlgorithm):
                 f"algo.alpha * algo.lam must be <= 1 so that step 8, w <- (1 - αλ)w + αλ·mean θ̃, is an "
                 f"average; got α={alpha}, λ={lam} (αλ={alpha * lam:g}). Lower algo.alpha to at most {1 / lam:g}."
             )
-        self.loss = MoreauProximalLoss(policy, lam=lam, gamma=gamma, baseline=baseline)
+        self.loss = MoreauProximalLoss(policy, lam=lam, gamma=gamma, baseline=baseline, entropy_coeff=entropy_coeff)
         self.inner, self.lam, self.alpha = inner, float(lam), float(alpha)
         if meta_optimizer is not None:
             self.meta_optimizer = meta_optimizer(list(self.w.values(True, True)), lr=self.alpha)
@@ -71,6 +73,9 @@ class MEMRL(MetaAlgorithm):
 
         def objective(theta: TensorDictBase) -> TensorDictBase:
             if is_exact(sampler):   # exact=true: the exact J_i in place of the sampled estimator (eq. 8-9)
+                if self.loss.entropy_coeff:
+                    raise ValueError("algo.entropy_coeff is a bonus on sampled states and has no exact "
+                                     "counterpart here; set algo.entropy_coeff=0 with exact=true.")
                 out = sampler.objective(theta)
                 prox = 0.5 * self.lam * squared_distance(theta, w)
                 return out.set("loss_proximal", prox.sum()).set("proximal", prox.detach())

@@ -67,6 +67,9 @@ class MoreauProximalLoss(PolicyGradientLoss):
         lam: λ > 0, the proximal weight (the paper uses λ = 2).
         gamma: discount γ.
         baseline: variance-reduction baseline of the estimator (``"none"`` in the paper).
+        entropy_coeff: c ≥ 0 of the optional entropy bonus ``loss_entropy`` (see
+            :class:`~memrl_trl.objectives.PolicyGradientLoss`); 0 (the paper) leaves it out. With c > 0 the
+            inner problem becomes max_θ J̃_i(θ) + c·Ĥ_i(θ) - λ/2‖θ - w‖².
 
     ``forward(td, params=theta, anchor=w)`` takes task-stacked θ ``[*T]`` and the anchor w (shared or
     ``[*T]``). Besides the two losses it returns, detached: ``objective`` (J̃ surrogate per task),
@@ -78,16 +81,21 @@ class MoreauProximalLoss(PolicyGradientLoss):
     """
 
     def __init__(self, actor_network: TensorDictModule, lam: float = 2.0, gamma: float = 0.99,
-                 baseline: str = "none"):
+                 baseline: str = "none", entropy_coeff: float = 0.0):
         if not lam > 0:
             raise ValueError(f"lam must be > 0 (the proximal weight λ; Hydra: algo.lam); got {lam}.")
-        super().__init__(actor_network, gamma=gamma, baseline=baseline)
+        super().__init__(actor_network, gamma=gamma, baseline=baseline, entropy_coeff=entropy_coeff)
         self.lam = float(lam)
+        self._set_out_keys()
+
+    def _set_out_keys(self) -> None:
         self.out_keys = ["loss_objective", "loss_proximal", "objective", "proximal", "return", "return_mean"]
+        if self.entropy_coeff:
+            self.out_keys += ["loss_entropy", "entropy"]
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         super()._forward_value_estimator_keys(**kwargs)
-        self.out_keys = ["loss_objective", "loss_proximal", "objective", "proximal", "return", "return_mean"]
+        self._set_out_keys()
 
     def forward(self, tensordict: TensorDictBase, params: TensorDictBase | None = None,
                 anchor: TensorDictBase | None = None) -> TensorDictBase:

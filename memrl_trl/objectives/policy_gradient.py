@@ -78,6 +78,11 @@ class PolicyGradientLoss(LossModule):
         actor_network: the policy (a ``ProbabilisticActor``); its parameters are the default θ.
         gamma: discount γ.
         baseline: see :func:`policy_gradient_surrogate`.
+        entropy_coeff: c ≥ 0, weight of the optional entropy bonus (0: the paper's estimator alone).
+
+    With ``entropy_coeff`` c > 0 it also returns ``loss_entropy`` = -c Σ_i mean_D Σ_h H(π(·|s_h; θ_i)), an
+    entropy bonus on the sampled states (not part of the paper's eq. 8-9; 0, the default, leaves it out), and
+    ``entropy`` (per task, mean nats per step).
 
     Forward returns ``loss_objective`` (the scalar to minimise) and detached diagnostics: ``objective``
     (per-task surrogate values), ``return`` (per-task sampled discounted return, mean over D) and
@@ -102,30 +107,38 @@ class PolicyGradientLoss(LossModule):
     actor_network_params: TensorDictBase
     target_actor_network_params: TensorDictBase
 
-    def __init__(self, actor_network: TensorDictModule, gamma: float = 0.99, baseline: str = "none"):
+    def __init__(self, actor_network: TensorDictModule, gamma: float = 0.99, baseline: str = "none",
+                 entropy_coeff: float = 0.0):
         super().__init__()
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1]; got {gamma}.")
         if baseline not in BASELINES:
             raise ValueError(f"baseline must be one of {BASELINES}; got {baseline!r}.")
+        if not entropy_coeff >= 0:
+            raise ValueError(f"entropy_coeff (Hydra: algo.entropy_coeff) must be >= 0; got {entropy_coeff!r}.")
         self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
-        self.gamma, self.baseline = float(gamma), baseline
+        self.gamma, self.baseline, self.entropy_coeff = float(gamma), baseline, float(entropy_coeff)
         self._set_in_keys()
 
     def _set_in_keys(self) -> None:
         keys = [self.tensor_keys.action, ("next", self.tensor_keys.reward), *self.actor_network.in_keys]
         self.in_keys = list(dict.fromkeys(keys))
         self.out_keys = ["loss_objective", "objective", "return", "return_mean"]
+        if self.entropy_coeff:
+            self.out_keys += ["loss_entropy", "entropy"]
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         self._set_in_keys()
 
-    def log_prob(self, tensordict: TensorDictBase, params: TensorDictBase | None = None) -> torch.Tensor:
-        """log π(a_h|s_h; θ) of the stored actions, ``[*T, D, H]`` (differentiable in ``params``)."""
+    def dist(self, tensordict: TensorDictBase, params: TensorDictBase | None = None):
+        """π(·|s_h; θ) at the stored states, batch ``[*T, D, H]`` (differentiable in ``params``)."""
         params = self.actor_network_params if params is None else params
         with params.to_module(self.actor_network, preserve_module_state=False):
-            dist = self.actor_network.get_dist(tensordict)
-            return dist.log_prob(tensordict.get(self.tensor_keys.action))
+            return self.actor_network.get_dist(tensordict)
+
+    def log_prob(self, tensordict: TensorDictBase, params: TensorDictBase | None = None) -> torch.Tensor:
+        """log π(a_h|s_h; θ) of the stored actions, ``[*T, D, H]`` (differentiable in ``params``)."""
+        return self.dist(tensordict, params).log_prob(tensordict.get(self.tensor_keys.action))
 
     def forward(self, tensordict: TensorDictBase, params: TensorDictBase | None = None) -> TensorDictBase:
         if tensordict.ndim < 2:
@@ -139,11 +152,20 @@ class PolicyGradientLoss(LossModule):
         reward = tensordict.get(key)
         reward = reward.reshape(tensordict.batch_size)      # [*T, D, H, 1] -> [*T, D, H]
         R = discounted_reward_to_go(reward, self.gamma)
-        surrogate = policy_gradient_surrogate(self.log_prob(tensordict, params), R, self.baseline)
+        dist = self.dist(tensordict, params)
+        surrogate = policy_gradient_surrogate(dist.log_prob(tensordict.get(self.tensor_keys.action)), R,
+                                              self.baseline)
         ret = R[..., 0].mean(-1).detach()
-        return TensorDict(
+        out = TensorDict(
             loss_objective=-surrogate.sum(),
             objective=surrogate.detach(),
             **{"return": ret},
             return_mean=ret.mean(),
         )
+        if self.entropy_coeff:
+            # Entropy bonus c·Ĥ_i, Ĥ_i = mean over D of Σ_h H(π(·|s_h; θ_i)) at the sampled states: it keeps
+            # actions that the estimator's signal has not reached yet (e.g. pausing on a goal) from dying out.
+            ent = dist.entropy()                                         # [*T, D, H]
+            out.set("loss_entropy", -self.entropy_coeff * ent.sum(-1).mean(-1).sum())
+            out.set("entropy", ent.mean((-2, -1)).detach())              # per task, nats per step
+        return out
