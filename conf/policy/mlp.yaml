@@ -5,3 +5,4 @@ obs_scale: ???
 hidden: 64             # open in the paper
 depth: 2               # the paper's 2 hidden layers
 activation: tanh
+distribution: inverse_cdf   # the softmax π sampled by inverse CDF (fast); "torch": torch's Categorical, the same π
