@@ -8,7 +8,7 @@ matplotlib.use("Agg")  # files only; no display is needed or assumed
 
 import matplotlib.pyplot as plt  # noqa: E402
 
-__all__ = ["navigation_map", "plot_navigation", "plot_reward_curves"]
+__all__ = ["navigation_map", "plot_adaptation_curves", "plot_navigation", "plot_reward_curves"]
 
 _COLORS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
@@ -61,6 +61,37 @@ def plot_reward_curves(history: list[dict], path) -> None:
     ax_n.set(xlabel="iteration t", ylabel="J_i / J*_i", title="exact normalized return (dashed: meta-policy w)",
              ylim=(0, 1.05))
     ax_n.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_adaptation_curves(curves: dict, path, K: int | None = None, title: str = "") -> None:
+    """Exact normalized return against inner steps k, one line per starting point / method.
+
+    Args:
+        curves: label -> a dict with ``steps``, ``normalized_return_mean`` and optionally a band, either
+            ``ci95`` (``[low, high]`` lists) or ``normalized_return_std_over_repeats`` (± one std).
+        path: the PNG to write.
+        K: the inner steps used in training, marked by a vertical line.
+    """
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for i, (label, c) in enumerate(curves.items()):
+        color = _COLORS[i % len(_COLORS)]
+        ks, mean = c["steps"], c["normalized_return_mean"]
+        ax.plot(ks, mean, "-o", ms=3, color=color, label=label)
+        if "ci95" in c:
+            ax.fill_between(ks, c["ci95"][0], c["ci95"][1], color=color, alpha=0.2, lw=0)
+        elif "normalized_return_std_over_repeats" in c:
+            std = c["normalized_return_std_over_repeats"]
+            ax.fill_between(ks, [m - s for m, s in zip(mean, std)], [m + s for m, s in zip(mean, std)],
+                            color=color, alpha=0.2, lw=0)
+    if K is not None:
+        ax.axvline(K, color="k", ls=":", lw=1, label=f"K = {K} (training)")
+    ax.set(xlabel="inner steps k", ylabel="exact normalized return J_i(θ^k) / J*_i (mean over goals)",
+           ylim=(0, 1.05), title=title)
+    ax.grid(True, lw=0.3)
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -1,0 +1,278 @@
+"""Adaptation curves of a trained run: ``python -m memrl_trl.evaluate RUN_DIR [overrides]``.
+
+Loads ``RUN_DIR/checkpoints/last.pt`` (the run's resolved ``config`` and the algorithm state with ``w``),
+rebuilds the run's components, and measures how well the algorithm's own adaptation (for MEMRL, the inner
+solver of Algorithm 1, step 6, anchored at the starting point) turns a starting point into a policy for
+each goal of a task set: the exact normalized return J_i(θ_i^k) / J*_i after k = 0, 1, ..., ``max_steps``
+inner steps (k = 0 is the starting point itself; k = K is what training used; k > K shows what further
+steps give). Every point is exact (DP); only the adaptation itself samples trajectories, so the curve is
+averaged over ``repeats`` independent adaptations.
+
+Overrides:
+
+* run-config keys, applied to the checkpoint's config: ``key=value`` dot paths (``tasks.num_eval_tasks=24``,
+  ``inner.beta=0.05``) or a config group by name (``tasks=uniform``, ``inner=adam``: ``conf/<group>/<name>.yaml``
+  replaces that node);
+* evaluation options under ``eval.``:
+
+  ``eval.max_steps`` (default 2K), ``eval.repeats`` (3), ``eval.goals`` (``eval``: the task sampler's evaluation
+  goals, the held-out goals of ``tasks=uniform``; or ``train``), ``eval.init`` (``run``: the checkpoint's w;
+  ``random``: a fresh initialisation of the same policy, one per repeat; or another run directory, whose w is
+  adapted by this run's algorithm), ``eval.seed`` (the run's seed), ``eval.out`` (``RUN_DIR/eval``),
+  ``eval.name`` (``adaptation_curve``).
+
+Writes ``<eval.out>/<eval.name>.json`` and ``.png`` and returns the JSON dict.
+
+>>> python -m memrl_trl.evaluate outputs/2026-12-13/17-00-00 tasks=uniform eval.max_steps=32   # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict, TensorDictBase
+
+from memrl_trl.adaptation.sampling import TrajectorySampler
+from memrl_trl.checkpoint import load_checkpoint
+from memrl_trl.envs.grid_navigation import ACTIONS
+from memrl_trl.exact.oracle import ExactOracle, is_exact
+from memrl_trl.exact.tabular import TabularGrid
+
+__all__ = ["adaptation_curve", "evaluate_run", "load_run", "main", "parse_overrides"]
+
+log = logging.getLogger(__name__)
+
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+EVAL_DEFAULTS = {"max_steps": None, "repeats": 3, "goals": "eval", "init": "run", "seed": None, "out": None,
+                 "name": "adaptation_curve"}
+
+
+@contextmanager
+def _recording(source, record):
+    """Call ``record(params)`` every time an algorithm draws its objective at ``params`` from ``source``.
+
+    Every adaptation in this library evaluates its objective once per inner step, at θ^k, through
+    ``source.sample(θ^k)`` (sampled) or ``source.objective(θ^k)`` (``exact=true``), so the calls enumerate
+    the iterates θ^0 = w, θ^1, ... in order. Wrapping the bound method on the instance keeps ``source``'s type,
+    which the algorithms check (``is_exact``).
+    """
+    name = "objective" if is_exact(source) else "sample"
+    original = getattr(source, name)
+
+    def wrapped(params=None, *args, **kwargs):
+        if params is not None:
+            record(params.detach())
+        return original(params, *args, **kwargs)
+
+    setattr(source, name, wrapped)
+    try:
+        yield
+    finally:
+        delattr(source, name)
+
+
+def adaptation_curve(algo, source, tabular: TabularGrid, goals: torch.Tensor, max_steps: int) -> torch.Tensor:
+    """Exact normalized returns J_i(θ_i^k) / J*_i along one adaptation of ``algo`` from its current w.
+
+    Args:
+        algo: a :class:`~memrl_trl.meta.MetaAlgorithm` (its ``adapt`` is the adaptation measured).
+        source: a sampler (or exact oracle) with ``len(goals)`` tasks.
+        tabular: the tabular model of the env, for exact J and J*.
+        goals: ``[N, 2]`` goals.
+        max_steps: the last k of the curve.
+
+    Returns:
+        ``[max_steps + 1, N]``: row k holds every goal's normalized return after k inner steps. A task that
+        stops early (the ν rule) keeps its last value.
+    """
+    source.set_tasks(goals)
+    j_star = tabular.optimal_return(goals)
+    rows: list[torch.Tensor] = []
+
+    def exact(params: TensorDictBase) -> torch.Tensor:
+        with torch.no_grad():
+            return tabular.expected_return(tabular.policy_probs(algo.policy, params), goals) / j_star
+
+    with _recording(source, lambda p: rows.append(exact(p))):
+        result = algo.adapt(source, steps=max_steps)
+    rows = rows[:max_steps]            # θ^0 .. θ^{K'-1}: the points where the objective was drawn
+    rows.append(exact(result.theta))   # θ^{K'}
+    while len(rows) < max_steps + 1:   # every task stopped early: θ stays where it is
+        rows.append(rows[-1])
+    return torch.stack(rows)
+
+
+def parse_overrides(overrides: list[str]) -> tuple[list[str], dict]:
+    """Split command-line overrides into run-config overrides and the ``eval.*`` options."""
+    run, opts = [], dict(EVAL_DEFAULTS)
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"override {item!r} is not key=value (e.g. tasks=uniform or eval.max_steps=32).")
+        key, value = item.split("=", 1)
+        if key.startswith("eval."):
+            name = key[len("eval."):]
+            if name not in EVAL_DEFAULTS:
+                raise ValueError(f"unknown evaluation option {key!r}; known: "
+                                 f"{', '.join('eval.' + k for k in EVAL_DEFAULTS)}.")
+            opts[name] = value
+        else:
+            run.append(item)
+    for name in ("max_steps", "repeats", "seed"):
+        if opts[name] is not None:
+            opts[name] = int(opts[name])
+    if opts["repeats"] < 1:
+        raise ValueError(f"eval.repeats must be >= 1; got {opts['repeats']}.")
+    if opts["goals"] not in ("eval", "train"):
+        raise ValueError(f"eval.goals must be 'eval' or 'train'; got {opts['goals']!r}.")
+    return run, opts
+
+
+def _apply_overrides(cfg: DictConfig, overrides: list[str]) -> DictConfig:
+    """Dot-path overrides, and ``group=name`` overrides that swap in ``conf/<group>/<name>.yaml``.
+
+    Values are parsed with Hydra's own override grammar, so ``algo.meta_optimizer={_target_:torch.optim.Adam}``
+    and ``tasks.num_eval_tasks=null`` mean what they mean on ``train.py``'s command line.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    for item in overrides:
+        override = parser.parse_override(item.lstrip("+"))
+        key, value = override.key_or_group, override.value()
+        if key == "experiment":
+            raise ValueError("experiment presets set many keys at once and apply to training; evaluate the run "
+                             "that was trained with the preset, or pass the keys you want as dot paths.")
+        group_dir = CONF_DIR / key
+        if "." not in key and group_dir.is_dir():
+            group_file = group_dir / f"{value}.yaml"
+            if not group_file.exists():
+                options = sorted(p.stem for p in group_dir.glob("*.yaml"))
+                raise ValueError(f"{key}={value}: no conf/{key}/{value}.yaml; options: {', '.join(options)}.")
+            cfg[key] = OmegaConf.load(group_file)
+        else:
+            OmegaConf.update(cfg, key, value, force_add=True, merge=False)
+    return cfg
+
+
+def load_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> tuple[DictConfig, dict]:
+    """The run's config (with ``overrides`` applied) and its checkpoint state."""
+    ckpt = Path(run_dir) / "checkpoints" / "last.pt"
+    if not ckpt.exists():
+        raise FileNotFoundError(f"{ckpt} not found: pass the directory of a run made by train.py "
+                                f"(it holds checkpoints/last.pt).")
+    state = load_checkpoint(ckpt)
+    if "config" not in state or "algo" not in state or "w" not in state["algo"]:
+        raise ValueError(f"{ckpt} does not hold a run's 'config' and 'algo' state with 'w'.")
+    cfg = OmegaConf.create(state["config"])
+    cfg = _apply_overrides(cfg, list(overrides))
+    return cfg, state
+
+
+def _load_w(algo, w: TensorDictBase) -> None:
+    mine = algo.w.data
+    shapes = {k: tuple(v.shape) for k, v in mine.items(True, True)}
+    theirs = {k: tuple(v.shape) for k, v in w.items(True, True)}
+    if shapes != theirs:
+        raise ValueError("the starting point's parameters do not fit this run's policy (different keys or "
+                         "shapes, e.g. another policy.hidden); evaluate a run with the same policy config.")
+    mine.update_(w)
+
+
+def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
+    """Adaptation curves of the run in ``run_dir``; writes JSON and a figure (see the module docstring)."""
+    from memrl_trl.plotting import plot_adaptation_curves
+    from memrl_trl.trainer import build
+
+    run_overrides, opts = parse_overrides(list(overrides))
+    cfg, state = load_run(run_dir, run_overrides)
+    seed = int(cfg.seed if opts["seed"] is None else opts["seed"])
+    parts = build(cfg)
+    algo, policy, tasks = parts["algo"], parts["policy"], parts["tasks"]
+    parts["train_sampler"].close()
+    parts["eval_sampler"].close()
+    K = int(algo.inner.steps)
+    max_steps = 2 * K if opts["max_steps"] is None else opts["max_steps"]
+    if max_steps < 1:
+        raise ValueError(f"eval.max_steps must be >= 1; got {max_steps}.")
+    goals = tasks.eval_goals() if opts["goals"] == "eval" else tasks.train_goals.clone()
+
+    init = str(opts["init"])
+    if init == "run":
+        w0 = state["algo"]["w"]
+    elif init == "random":
+        w0 = None
+    else:
+        _, other = load_run(init)
+        w0 = other["algo"]["w"]
+
+    env = instantiate(cfg.env)(num_tasks=len(goals), goals=goals, seed=seed + 2)
+    source = TrajectorySampler(env, policy, backend=cfg.get("sampler_backend", "collector"))
+    tabular = TabularGrid.from_env(env, gamma=cfg.gamma)
+    if cfg.get("exact", False):
+        source = ExactOracle(tabular, policy, source)
+    curves = []
+    try:
+        for r in range(opts["repeats"]):
+            torch.manual_seed(seed + 1000 * r)
+            if w0 is None:
+                fresh = instantiate(cfg.policy, num_actions=len(ACTIONS), obs_scale=float(env.size),
+                                    seed=seed + 1 + r, device=str(env.device))
+                _load_w(algo, TensorDict.from_module(fresh).data)
+            else:
+                _load_w(algo, w0)
+            curves.append(adaptation_curve(algo, source, tabular, goals, max_steps))
+    finally:
+        source.close()
+    curves = torch.stack(curves)                       # [repeats, k, N]
+    per_goal = curves.mean(0)                          # [k, N]
+    mean_over_goals = curves.mean(-1)                  # [repeats, k]
+    result = {
+        "run_dir": str(run_dir),
+        "algo": algo.name,
+        "init": init,
+        "goals_set": opts["goals"],
+        "goals": goals.int().tolist(),
+        "optimal_return": tabular.optimal_return(goals).tolist(),
+        "K": K,
+        "steps": list(range(max_steps + 1)),
+        "repeats": opts["repeats"],
+        "seed": seed,
+        "normalized_return_mean": mean_over_goals.mean(0).tolist(),
+        "normalized_return_std_over_repeats": (mean_over_goals.std(0) if opts["repeats"] > 1
+                                               else torch.zeros(max_steps + 1)).tolist(),
+        "normalized_return_min_over_goals": per_goal.min(-1).values.tolist(),
+        "normalized_return_per_goal": per_goal.T.tolist(),             # [N][k]
+        "normalized_return_per_repeat": mean_over_goals.tolist(),      # [repeats][k]
+        "overrides": list(overrides),
+    }
+    out = Path(opts["out"]) if opts["out"] else Path(run_dir) / "eval"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{opts['name']}.json").write_text(json.dumps(result, indent=2))
+    plot_adaptation_curves({f"{algo.name} from {init}": result}, out / f"{opts['name']}.png", K=K,
+                           title=f"adaptation on {opts['goals']} goals ({len(goals)})")
+    log.info("adaptation curve of %s from %s: normalized return %.3f at k=0, %.3f at k=K=%d, %.3f at k=%d; "
+             "written to %s", run_dir, init, result["normalized_return_mean"][0],
+             result["normalized_return_mean"][min(K, max_steps)], K, result["normalized_return_mean"][-1],
+             max_steps, out / f"{opts['name']}.json")
+    return result
+
+
+def main(argv: list[str] | None = None) -> dict:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help"):
+        sys.stderr.write(__doc__.split("\n\n>>>")[0] + "\n")
+        raise SystemExit(0 if argv else 2)
+    logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s")
+    return evaluate_run(argv[0], argv[1:])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,96 @@
+"""`python -m memrl_trl.evaluate RUN_DIR [overrides]` on tiny runs: the curve's points are the exact returns
+of the algorithm's own adaptation, k = 0 is w itself, and overrides select goals, starting points and solvers."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from memrl_trl import trainer
+from memrl_trl.evaluate import adaptation_curve, evaluate_run, parse_overrides
+from memrl_trl.exact import ExactOracle, TabularGrid
+from tests.helpers import ROOT, TINY, compose_cfg
+
+
+@pytest.fixture(scope="module")
+def exact_run(tmp_path_factory):
+    """A tiny run with exact gradients: its adaptation is deterministic, so curves compare exactly."""
+    out = tmp_path_factory.mktemp("exact_run")
+    summary = trainer.train(compose_cfg([*TINY, "exact=true", "logger=none"]), out)
+    return out, summary
+
+
+def test_curve_starts_at_w_and_reaches_the_trainers_adapted_return_at_K(exact_run, tmp_path):
+    run, summary = exact_run
+    res = evaluate_run(run, ["eval.max_steps=4", "eval.repeats=2", f"eval.out={tmp_path}"])
+    assert res["steps"] == [0, 1, 2, 3, 4] and res["K"] == 2
+    per_goal = torch.tensor(res["normalized_return_per_goal"])                       # [N, k]
+    meta = torch.tensor([t["normalized_meta_return"] for t in summary["tasks"]])
+    adapted = torch.tensor([t["normalized_adapted_return"] for t in summary["tasks"]])
+    torch.testing.assert_close(per_goal[:, 0], meta)          # k = 0: the meta-policy w
+    torch.testing.assert_close(per_goal[:, 2], adapted)       # k = K: what the trainer's evaluation measured
+    assert res["normalized_return_std_over_repeats"] == pytest.approx([0.0] * 5, abs=1e-6)   # exact: no noise
+    assert json.loads((tmp_path / "adaptation_curve.json").read_text())["steps"] == res["steps"]
+    assert (tmp_path / "adaptation_curve.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_every_point_is_the_exact_return_after_k_steps_of_adapt(exact_run):
+    """Recording the iterates of one long adaptation == adapting k steps from scratch, for every k."""
+    run, _ = exact_run
+    cfg = compose_cfg([*TINY, "exact=true", "logger=none"])
+    parts = trainer.build(cfg)
+    algo, tab, goals = parts["algo"], parts["tabular"], parts["eval_goals"]
+    algo.load_state_dict(torch.load(run / "checkpoints" / "last.pt", weights_only=False)["algo"])
+    oracle = ExactOracle(TabularGrid.from_env(parts["eval_env"], cfg.gamma), algo.policy, num_tasks=len(goals))
+    curve = adaptation_curve(algo, oracle, tab, goals, max_steps=3)
+    j_star = tab.optimal_return(goals)
+    for k in range(4):
+        if k == 0:
+            theta = algo.w.data.expand(len(goals))
+        else:
+            theta = algo.adapt(oracle, steps=k).theta
+        want = tab.expected_return(tab.policy_probs(algo.policy, theta), goals) / j_star
+        torch.testing.assert_close(curve[k], want.detach())
+
+
+def test_held_out_goals_random_init_and_solver_overrides(exact_run, tmp_path):
+    run, _ = exact_run
+    res = evaluate_run(run, ["tasks=uniform", "tasks.num_eval_tasks=4", "inner.beta=0.05", "eval.init=random",
+                             "eval.max_steps=2", "eval.repeats=2", f"eval.out={tmp_path}", "eval.name=ho"])
+    assert len(res["goals"]) == 4 and res["init"] == "random"
+    # the goals are the uniform sampler's held-out cells, none of them a training goal
+    from memrl_trl.envs import UniformTaskSampler
+    sampler = UniformTaskSampler(size=5, held_out_fraction=0.2, split_seed=0)
+    held = {tuple(g) for g in sampler.held_out_goals.int().tolist()}
+    assert {tuple(g) for g in res["goals"]} <= held
+    # two random initialisations differ, so the repeats disagree at k = 0
+    assert res["normalized_return_std_over_repeats"][0] > 0
+    assert (tmp_path / "ho.json").exists()
+
+
+def test_init_from_another_run_and_the_cli(exact_run, tmp_path):
+    run, _ = exact_run
+    a = evaluate_run(run, ["eval.max_steps=1", "eval.repeats=1", f"eval.out={tmp_path / 'a'}", f"eval.init={run}"])
+    b = evaluate_run(run, ["eval.max_steps=1", "eval.repeats=1", f"eval.out={tmp_path / 'b'}"])
+    assert a["normalized_return_mean"] == pytest.approx(b["normalized_return_mean"])
+    out = tmp_path / "cli"
+    subprocess.run([sys.executable, "-m", "memrl_trl.evaluate", str(run), "eval.max_steps=1", "eval.repeats=1",
+                    f"eval.out={out}"], cwd=ROOT, check=True, capture_output=True, timeout=300)
+    assert json.loads((out / "adaptation_curve.json").read_text())["normalized_return_mean"] == \
+        pytest.approx(b["normalized_return_mean"])
+
+
+def test_bad_inputs_say_how_to_fix_them(exact_run, tmp_path):
+    run, _ = exact_run
+    with pytest.raises(FileNotFoundError, match="checkpoints/last.pt"):
+        evaluate_run(tmp_path, [])
+    with pytest.raises(ValueError, match="unknown evaluation option 'eval.step'"):
+        parse_overrides(["eval.step=3"])
+    with pytest.raises(ValueError, match="not key=value"):
+        parse_overrides(["tasks"])
+    with pytest.raises(ValueError, match="no conf/tasks/nope.yaml; options: paper, uniform"):
+        evaluate_run(run, ["tasks=nope"])
+    with pytest.raises(ValueError, match="do not fit this run's policy"):
+        evaluate_run(run, ["policy.hidden=5", "eval.max_steps=1", "eval.repeats=1", f"eval.out={tmp_path}"])
