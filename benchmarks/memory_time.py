@@ -360,6 +360,7 @@ def main(argv=None) -> dict:
     specs = [dict(algo=a, width=w, K=k, device=args.device, threads=args.threads, trajectories=args.trajectories,
                   horizon=args.horizon, repeats=args.large_repeats if w >= args.large_width else repeats)
              for w in widths for k in steps for a in args.algos]
+    machine = _machine(args.device, args.threads)   # before the runs: the code they import is the code described
     rounds: list[list[dict]] = [[] for _ in specs]
     start = time.perf_counter()
     n = len(specs) * args.rounds
@@ -373,7 +374,7 @@ def main(argv=None) -> dict:
     results = [_pool(rs) for rs in rounds]
     total = time.perf_counter() - start
     report = {
-        "machine": _machine(args.device, args.threads),
+        "machine": machine,
         "setting": {"num_tasks": 2, "trajectories": args.trajectories, "horizon": args.horizon, "depth": 2,
                     "beta": 0.02, "repeats": repeats, "rounds": args.rounds, "large_width": args.large_width,
                     "large_repeats": args.large_repeats, "malloc_mmap_threshold": os.environ["MALLOC_MMAP_THRESHOLD_"],
