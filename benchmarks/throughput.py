@@ -56,6 +56,7 @@ from memrl_trl.modules import make_policy  # noqa: E402
 H, K, WIDTH, DEPTH, SIZE = 20, 8, 64, 2, 5
 HYPER = dict(beta=0.02, lam=2.0, alpha=0.1, gamma=0.99)
 IMPLS = ("torchrl/collector", "torchrl/direct", "torchrl/collector+torch-categorical", "pure-torch", "gym-per-task")
+COLORS = dict(zip(IMPLS, ("tab:blue", "tab:orange", "tab:purple", "tab:green", "tab:red")))
 TARGETS = {"a_ms": 40.0, "a_vs_pure": 1.5, "b_transitions_per_s": 2.0e6, "b_vs_pure": 1.1, "b_vs_gym": 10.0}
 
 
@@ -222,7 +223,7 @@ def plot(report: dict, path: Path) -> None:
     Bs = [int(b) for b in report["curve"]]
     impls = list(next(iter(report["curve"].values())).keys())
     for impl in impls:
-        ax1.plot(Bs, [report["curve"][str(b)][impl]["ms"] for b in Bs], "o-", label=impl)
+        ax1.plot(Bs, [report["curve"][str(b)][impl]["ms"] for b in Bs], "o-", label=impl, color=COLORS[impl])
     ax1.set(xscale="log", yscale="log", xlabel=f"tasks B (D = {report['curve_D']})",
             ylabel="ms per meta-iteration", title="time per meta-iteration vs B")
     ax1.grid(True, which="both", alpha=0.3)
@@ -232,10 +233,11 @@ def plot(report: dict, path: Path) -> None:
     width = 0.8 / max(1, len(impls2))
     for j, impl in enumerate(impls2):
         ax2.bar([x + j * width for x in range(len(labels))],
-                [report["sizes"][s]["results"][impl]["transitions_per_s"] for s in labels], width, label=impl)
+                [report["sizes"][s]["results"][impl]["transitions_per_s"] for s in labels], width, label=impl,
+                color=COLORS[impl])
     for x, s in enumerate(labels):
         if "floor" in report["sizes"][s]:
-            ax2.hlines(report["sizes"][s]["floor"]["transitions_per_s"], x - 0.1, x + 0.9, colors="k",
+            ax2.hlines(report["sizes"][s]["floor"]["transitions_per_s"], x - width / 2, x + 0.8 - width / 2, colors="k",
                        linestyles="--", label="matmul floor")
     ax2.set_xticks([x + 0.4 - width / 2 for x in range(len(labels))], labels)
     ax2.set(yscale="log", ylabel="transitions / s", title="throughput (median)")
@@ -253,12 +255,24 @@ def markdown(report: dict) -> str:
     for r in report["targets"]:
         v = _fmt_rate(r["value"]) if "transitions" in r["target"] else f"{r['value']:.2f}"
         t.append(f"| {r['impl']} | {r['target']} | {v} | {r['goal']} | {'yes' if r['met'] else 'no'} |")
-    extra = ""
+    notes = []
+    floor = report["sizes"]["(b)"].get("floor")
+    if floor and floor["transitions_per_s"] < TARGETS["b_transitions_per_s"]:
+        rate, goal = _fmt_rate(floor["transitions_per_s"]), _fmt_rate(TARGETS["b_transitions_per_s"])
+        notes.append(f"- In this run the matmul floor of (b) alone is {rate} transitions/s ({floor['gflops']:.0f} "
+                     f"GFLOP/s), below the {goal}/s target: no implementation of this algorithm meets it on this "
+                     "machine at this load and thread count.")
+    pure = report["sizes"]["(b)"]["results"].get("pure-torch")
+    if floor and pure and not report["quick"]:
+        notes.append(f"- (b): pure-torch spends {pure['ms'] / floor['ms']:.1f}× the matmul floor; the rest is "
+                     "elementwise work on the [B, D·H, width] activations (tanh and its backward, bias add and its "
+                     "gradient, log-softmax), memory-bound at this size.")
+    extra = "\n".join(notes) + "\n" if notes else ""
     for label, threads in report.get("b_threads", {}).items():
         runs = ", ".join(f"{impl} {r['ms']:.0f} ms ({_fmt_rate(r['transitions_per_s'])}/s)"
                          for impl, r in threads["results"].items())
         floor = threads["floor"]
-        extra += (f"\n(b) with {label} thread(s): {runs}; matmul floor {floor['ms']:.0f} ms "
+        extra += (f"\n- (b) with {label} thread(s): {runs}; matmul floor {floor['ms']:.0f} ms "
                   f"({_fmt_rate(floor['transitions_per_s'])}/s)\n")
     return f"""# Throughput of one MEMRL meta-iteration
 
@@ -281,6 +295,7 @@ Time per meta-iteration (ms) against B, D = {report['curve_D']}:
 Targets of issue 4:
 
 {chr(10).join(t)}
+
 {extra}
 ![throughput](throughput.png)
 """

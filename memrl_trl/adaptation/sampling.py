@@ -76,6 +76,9 @@ class TrajectorySampler:
         self.collector = None
         if backend == "direct":
             self._net, self._obs_key, self._param_key, self._dist_cls, self._dist_kwargs = _direct_parts(env, policy)
+            # InverseCDFCategorical(logits).sample() without building the object: the same draw, once per step
+            fast = self._dist_cls is InverseCDFCategorical and not self._dist_kwargs
+            self._draw = InverseCDFCategorical.sample_logits if fast else self._draw_generic
             # A Collector resets its env once when it is built; this backend consumes the env's generator (the
             # uniform start) the same way, which keeps it in step with the Collector's.
             env.advance_reset_rng()
@@ -119,12 +122,14 @@ class TrajectorySampler:
         bs = env.batch_size
         first = env._reset(None)                       # the env's own start state and task data
         obs, goal = first.get(self._obs_key), first.get(("task", "goal"))
-        net, draw = self._net, self._draw
+        # θ is fixed for the whole episode: bind it into the network once rather than at every step
+        net = self._net.frozen() if callable(getattr(self._net, "frozen", None)) else self._net
+        draw, transition = self._draw, env.transition
         observations, actions, logits_, rewards = [obs], [], [], []
         for _ in range(H):
             logits = net(obs)
             action = draw(logits)
-            obs, reward = env.transition(obs, action, goal)
+            obs, reward = transition(obs, action, goal)
             observations.append(obs)
             actions.append(action)
             logits_.append(logits)
@@ -156,10 +161,8 @@ class TrajectorySampler:
         out.names = [None] * len(bs) + ["time"]
         return out
 
-    def _draw(self, logits: torch.Tensor) -> torch.Tensor:
+    def _draw_generic(self, logits: torch.Tensor) -> torch.Tensor:
         """a ~ π(·|s) from the policy's own distribution class (its sample(), as under RANDOM exploration)."""
-        if self._dist_cls is InverseCDFCategorical and not self._dist_kwargs:
-            return InverseCDFCategorical.sample_logits(logits)          # the same draw, no object built
         return self._dist_cls(logits=logits, **self._dist_kwargs).sample()
 
     def close(self) -> None:

@@ -88,23 +88,21 @@ class InverseCDFCategorical(Categorical):
         return super().expand(batch_shape, _instance=new)
 
     def sample(self, sample_shape: torch.Size | tuple = ()) -> torch.Tensor:
-        sample_shape = torch.Size(sample_shape)
         if "_raw_logits" in self.__dict__ and "probs" not in self.__dict__:
             return self.sample_logits(self._raw_logits, sample_shape)
-        cdf = self.probs.detach().cumsum(-1)
-        return _invert_cdf(cdf, sample_shape)
+        return _invert_cdf(self.probs.detach().cumsum(-1), torch.Size(sample_shape))
 
     @staticmethod
     def sample_logits(logits: torch.Tensor, sample_shape: torch.Size | tuple = ()) -> torch.Tensor:
         """``InverseCDFCategorical(logits=logits).sample(sample_shape)`` without building the object (the same
         arithmetic and the same random draw; the direct sampler calls it once per step)."""
         raw = logits.detach()
-        cdf = (raw - raw.amax(-1, keepdim=True)).exp().cumsum(-1)      # unnormalised weights, F_n = their sum
-        return _invert_cdf(cdf, torch.Size(sample_shape))
+        cdf = (raw - raw.amax(-1, keepdim=True)).exp_().cumsum_(-1)    # unnormalised weights, F_n = their sum
+        return _invert_cdf(cdf, sample_shape)
 
 
-def _invert_cdf(cdf: torch.Tensor, sample_shape: torch.Size) -> torch.Tensor:
+def _invert_cdf(cdf: torch.Tensor, sample_shape: torch.Size | tuple = ()) -> torch.Tensor:
     """#{k : F_k ≤ u·F_n} for u ~ U[0, 1): index k with probability (F_k - F_{k-1}) / F_n."""
-    u = torch.rand(sample_shape + cdf.shape[:-1] + (1,), dtype=cdf.dtype, device=cdf.device) * cdf[..., -1:]
+    u = torch.rand((*sample_shape, *cdf.shape[:-1], 1), dtype=cdf.dtype, device=cdf.device).mul_(cdf[..., -1:])
     # u < F_n, so the count is at most n - 1; the clamp only guards float rounding.
     return (cdf <= u).sum(-1).clamp_max_(cdf.shape[-1] - 1)

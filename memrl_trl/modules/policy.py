@@ -9,6 +9,8 @@ matching ``[B]`` slices. With ordinary (unstacked) parameters the layers are pla
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
@@ -100,6 +102,32 @@ class PolicyNetwork(nn.Module):
             h = act(torch.baddbmm(layer.bias.unsqueeze(1), h, layer.weight.transpose(1, 2)))
         h = torch.baddbmm(last.bias.unsqueeze(1), h, last.weight.transpose(1, 2))
         return h.view(*x.shape[:-1], h.shape[-1])
+
+
+    def frozen(self) -> Callable[[torch.Tensor], torch.Tensor]:
+        """``forward`` with the parameters in place now bound once, for loops that call it many times with the
+        same θ (a rollout: H calls). Call it inside the ``to_module`` context that swaps θ in; the function
+        computes exactly what ``forward`` computes, without re-reading every layer's parameters at every call.
+        """
+        w0 = self._linears[0].weight
+        if w0.dim() != 3:
+            return self.forward
+        B = w0.shape[0]
+        *hidden, (b_last, w_last) = [(m.bias.unsqueeze(1), m.weight.transpose(1, 2)) for m in self._linears]
+        act, scale = self._activation, self.obs_scale
+
+        def forward(observation: torch.Tensor) -> torch.Tensor:
+            x = observation / scale
+            if x.shape[0] != B:
+                raise ValueError(f"task-stacked parameters have task dims {(B,)} but the input's leading dims are "
+                                 f"{(x.shape[0],)}; the input batch must start with the parameters' batch.")
+            h = x.reshape(B, -1, x.shape[-1])
+            for b, wt in hidden:
+                h = act(torch.baddbmm(b, h, wt))
+            h = torch.baddbmm(b_last, h, w_last)
+            return h.view(*x.shape[:-1], h.shape[-1])
+
+        return forward
 
 
 #: action distributions of the policy: the same categorical π, sampled differently (see modules/distributions.py)
