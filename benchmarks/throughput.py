@@ -267,13 +267,14 @@ def markdown(report: dict) -> str:
         notes.append(f"- (b): pure-torch spends {pure['ms'] / floor['ms']:.1f}× the matmul floor; the rest is "
                      "elementwise work on the [B, D·H, width] activations (tanh and its backward, bias add and its "
                      "gradient, log-softmax), memory-bound at this size.")
-    extra = "\n".join(notes) + "\n" if notes else ""
     for label, threads in report.get("b_threads", {}).items():
         runs = ", ".join(f"{impl} {r['ms']:.0f} ms ({_fmt_rate(r['transitions_per_s'])}/s)"
                          for impl, r in threads["results"].items())
-        floor = threads["floor"]
-        extra += (f"\n- (b) with {label} thread(s): {runs}; matmul floor {floor['ms']:.0f} ms "
-                  f"({_fmt_rate(floor['transitions_per_s'])}/s)\n")
+        floor_n = threads["floor"]
+        notes.append(f"- (b) with {label} threads: {runs}; matmul floor {floor_n['ms']:.0f} ms "
+                     f"({_fmt_rate(floor_n['transitions_per_s'])}/s). On a machine whose other core is busy, a "
+                     "second thread waits for it; compare with the 1-thread rows only when the machine is idle.")
+    extra = "\n".join(notes) + "\n" if notes else ""
     return f"""# Throughput of one MEMRL meta-iteration
 
 Command: `{report['command']}`{' (quick mode: small sizes, few repeats)' if report['quick'] else ''}
@@ -282,7 +283,8 @@ Machine: {m['cpu']}, {m['cpu_count']} cores, {m['platform']}; torch {m['torch']}
 tensordict {m['tensordict']}, gymnasium {m['gymnasium']}; `torch.set_num_threads({report['threads']})`.
 The machine was shared with other jobs while this ran (load average {m['loadavg_start'][0]:.1f} at the start,
 {report['loadavg_end'][0]:.1f} at the end on {m['cpu_count']} cores): read the ratios, measured interleaved in one
-run, before the absolute numbers. Medians of wall-clock time; CPU-time medians are in the JSON.
+run, before the absolute numbers. Medians of wall-clock time; "CPU ms" is the median process CPU time, less
+disturbed by the other jobs (with one thread, it is what the wall time would be on an idle core).
 
 K = {K} inner steps, H = {H}, width {WIDTH} × {DEPTH} hidden layers; one meta-iteration samples B·D·H·K transitions.
 
