@@ -15,7 +15,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
 from memrl_trl.exact.oracle import is_exact
-from memrl_trl.meta.base import MetaAlgorithm
+from memrl_trl.meta.base import MetaAlgorithm, MetaStep
 from memrl_trl.objectives.policy_gradient import PolicyGradientLoss
 
 __all__ = ["PolicyGradientMeta", "like", "no_adaptation", "per_task_norm", "task_objective", "td_norm"]
@@ -100,6 +100,23 @@ class PolicyGradientMeta(MetaAlgorithm):
         with torch.enable_grad():
             self.meta_optimizer.step()
         self.meta_optimizer.zero_grad(set_to_none=True)
+
+    def meta_gradient(self, sampler) -> tuple[TensorDictBase, AdaptationResult, TensorDictBase]:
+        """(ascent direction for w, the adaptation, outer diagnostics); MAML and FO-MAML define it."""
+        raise NotImplementedError
+
+    def step(self, sampler) -> MetaStep:
+        """One meta-iteration: w moves along ``meta_gradient`` (Reptile and multi-task PG override this)."""
+        direction, result, outer = self.meta_gradient(sampler)
+        self.apply_direction(direction)
+        metrics = {
+            "train/pre_adaptation_return": float(result.history["return"][0].mean()),
+            "train/inner_steps": float(result.steps.float().mean()),
+            "train/inner_grad_norm": float(result.grad_norm.mean()),
+            "train/outer_return": float(outer["return"].mean()),
+            "train/meta_grad_norm": td_norm(direction),
+        }
+        return MetaStep(adaptation=result, meta_gradient=direction, metrics=metrics)
 
     def per_task_gradient(self, source, theta: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
         """(∇J̃_i(θ_i) ``[B]`` as a TensorDict shaped like θ, detached diagnostics) at task-stacked θ."""

@@ -16,8 +16,7 @@ from collections.abc import Callable
 import torch
 
 from memrl_trl.adaptation.proximal import ProximalAscent
-from memrl_trl.meta.base import MetaStep
-from memrl_trl.meta.common import PolicyGradientMeta, td_norm
+from memrl_trl.meta.common import PolicyGradientMeta
 
 __all__ = ["FOMAML"]
 
@@ -49,15 +48,3 @@ class FOMAML(PolicyGradientMeta):
         result = self.adapt(sampler)
         grad, outer = self.per_task_gradient(sampler, result.theta)
         return grad.mean(0), result, outer
-
-    def step(self, sampler) -> MetaStep:
-        direction, result, outer = self.meta_gradient(sampler)
-        self.apply_direction(direction)
-        metrics = {
-            "train/pre_adaptation_return": float(result.history["return"][0].mean()),
-            "train/inner_steps": float(result.steps.float().mean()),
-            "train/inner_grad_norm": float(result.grad_norm.mean()),
-            "train/outer_return": float(outer["return"].mean()),
-            "train/meta_grad_norm": td_norm(direction),
-        }
-        return MetaStep(adaptation=result, meta_gradient=direction, metrics=metrics)

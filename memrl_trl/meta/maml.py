@@ -39,8 +39,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
 from memrl_trl.exact.oracle import is_exact
-from memrl_trl.meta.base import MetaStep
-from memrl_trl.meta.common import PolicyGradientMeta, like, per_task_norm, td_norm
+from memrl_trl.meta.common import PolicyGradientMeta, like, per_task_norm
 from memrl_trl.objectives.policy_gradient import discounted_reward_to_go
 
 __all__ = ["MAML", "dice_surrogate", "magic_box"]
@@ -164,15 +163,3 @@ class MAML(PolicyGradientMeta):
         grads = torch.autograd.grad(outer["loss_objective"] / source.num_tasks, leaves)
         direction = like(w, [g.neg_() for g in grads])     # ascent on (1/B) Σ_i J̃_i(θ^K_i(w))
         return direction, result, outer.exclude("loss_objective").detach()
-
-    def step(self, sampler) -> MetaStep:
-        direction, result, outer = self.meta_gradient(sampler)
-        self.apply_direction(direction)
-        metrics = {
-            "train/pre_adaptation_return": float(result.history["return"][0].mean()),
-            "train/inner_steps": float(result.steps.float().mean()),
-            "train/inner_grad_norm": float(result.grad_norm.mean()),
-            "train/outer_return": float(outer["return"].mean()),
-            "train/meta_grad_norm": td_norm(direction),
-        }
-        return MetaStep(adaptation=result, meta_gradient=direction, metrics=metrics)
