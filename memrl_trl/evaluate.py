@@ -251,6 +251,7 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
         "normalized_return_min_over_goals": per_goal.min(-1).values.tolist(),
         "normalized_return_per_goal": per_goal.T.tolist(),             # [N][k]
         "normalized_return_per_repeat": mean_over_goals.tolist(),      # [repeats][k]
+        "normalized_return_per_repeat_per_goal": curves.transpose(1, 2).tolist(),   # [repeats][N][k]
         "overrides": list(overrides),
     }
     out = Path(opts["out"]) if opts["out"] else Path(run_dir) / "eval"

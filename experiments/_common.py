@@ -1,0 +1,156 @@
+"""Shared plumbing of the experiment scripts: run trainings (cached, optionally in parallel), collect numbers.
+
+Every run goes through :func:`memrl_trl.trainer.train` with a config composed from ``conf/`` exactly as
+``python train.py OVERRIDES`` would, into ``outputs/experiments/<name>/<tag>``. A run whose ``summary.json``
+exists (with the requested number of iterations) is not trained again, so a script that was interrupted
+picks up where it stopped; delete the folder (or pass ``--fresh``) to retrain.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+# Tests point these elsewhere (MEMRL_RESULTS_DIR, MEMRL_RUNS_DIR): a smoke run leaves the committed results alone.
+RESULTS = Path(os.environ.get("MEMRL_RESULTS_DIR", ROOT / "experiments" / "results"))
+RUNS = Path(os.environ.get("MEMRL_RUNS_DIR", ROOT / "outputs" / "experiments"))
+
+# t-quantiles for a two-sided 95% interval with n - 1 degrees of freedom (n = 2..10)
+_T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
+
+
+def _single_thread() -> None:
+    # One thread per process: on a small shared machine, torch's default intra-op threads oversubscribe the
+    # cores and make these tiny batches many times slower (measured ~13x on the 2-core dev machine).
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def compose(overrides: list[str]):
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return hydra_compose(config_name="config", overrides=list(overrides))
+
+
+def _train_one(args: tuple[list[str], str]) -> dict:
+    overrides, out = args
+    _single_thread()
+    import logging
+
+    logging.basicConfig(level=logging.WARNING)
+    from memrl_trl.trainer import train
+
+    cfg = compose(overrides)
+    return train(cfg, out)
+
+
+def run_trainings(name: str, jobs: dict[str, list[str]], workers: int = 1, fresh: bool = False) -> dict[str, dict]:
+    """Train every ``tag -> overrides`` job (cached by run dir) and return ``tag -> summary``."""
+    base = RUNS / name
+    todo, summaries = [], {}
+    for tag, overrides in jobs.items():
+        out = base / tag
+        summary_file = out / "summary.json"
+        iterations = int(compose(overrides).iterations)
+        if fresh and out.exists():
+            import shutil
+
+            shutil.rmtree(out)
+        if summary_file.exists() and json.loads(summary_file.read_text())["iterations"] == iterations:
+            summaries[tag] = json.loads(summary_file.read_text())
+            continue
+        if (out / "checkpoints").exists() and not summary_file.exists():
+            pass   # interrupted: train() resumes from the checkpoint
+        todo.append((tag, overrides, str(out)))
+    t0 = time.perf_counter()
+    if todo:
+        print(f"[{name}] training {len(todo)} run(s) with {workers} worker(s) "
+              f"({len(summaries)} cached in {base})", flush=True)
+    if workers > 1 and len(todo) > 1:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            for (tag, _, _), summary in zip(todo, pool.map(_train_one, [(o, d) for _, o, d in todo])):
+                summaries[tag] = summary
+                print(f"  {tag}: normalized adapted {summary['normalized_adapted_return_mean']:.3f}", flush=True)
+    else:
+        for tag, overrides, out in todo:
+            summaries[tag] = _train_one((overrides, out))
+            print(f"  {tag}: normalized adapted {summaries[tag]['normalized_adapted_return_mean']:.3f} "
+                  f"({summaries[tag]['wall_time_s']:.0f} s)", flush=True)
+    if todo:
+        print(f"[{name}] done in {time.perf_counter() - t0:.0f} s", flush=True)
+    return {tag: summaries[tag] for tag in jobs}
+
+
+def run_dir(name: str, tag: str) -> Path:
+    return RUNS / name / tag
+
+
+def mean_std(xs: list[float]) -> tuple[float, float]:
+    return statistics.fmean(xs), (statistics.stdev(xs) if len(xs) > 1 else 0.0)
+
+
+def ci95(xs: list[float]) -> tuple[float, float]:
+    """Student-t 95% confidence interval of the mean over seeds."""
+    m, s = mean_std(xs)
+    n = len(xs)
+    if n < 2:
+        return m, m
+    half = _T95.get(n - 1, 1.96) * s / math.sqrt(n)
+    return m - half, m + half
+
+
+def fmt(m: float, s: float) -> str:
+    return f"{m:.3f} ± {s:.3f}"
+
+
+def machine() -> str:
+    """A one-line description of the machine, for the result files."""
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+    except (OSError, StopIteration):
+        cpu = platform.processor() or "unknown CPU"
+    import torch
+
+    return (f"{cpu}, {os.cpu_count()} cores (shared with other jobs), {platform.system()}, "
+            f"python {platform.python_version()}, torch {torch.__version__}, 1 torch thread per run")
+
+
+def git_commit() -> str:
+    try:
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                             check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                               capture_output=True, text=True, check=True).stdout.strip()
+        return sha + (" (+ uncommitted changes)" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def command() -> str:
+    return "python " + " ".join([str(Path(sys.argv[0]).relative_to(ROOT)) if Path(sys.argv[0]).is_absolute()
+                                 and ROOT in Path(sys.argv[0]).parents else sys.argv[0], *sys.argv[1:]])
+
+
+def write_result(stem: str, data: dict, markdown: str) -> None:
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    data = {"command": command(), "commit": git_commit(), "machine": machine(), **data}
+    (RESULTS / f"{stem}.json").write_text(json.dumps(data, indent=2))
+    footer = (f"\n\nRegenerate: `{data['command']}`  \nCommit: {data['commit']}  \nMachine: {data['machine']}\n")
+    (RESULTS / f"{stem}.md").write_text(markdown.rstrip() + footer)
+    print(markdown)
+    print(f"wrote {RESULTS / (stem + '.json')} and .md", flush=True)

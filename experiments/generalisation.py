@@ -1,0 +1,133 @@
+"""Item 3 of issue 5: meta-train on the uniform goal distribution (train split), adapt to held-out goals.
+
+    python experiments/generalisation.py                 # 3 seeds (see --help for the budget knobs)
+
+For each seed: MEMRL with the tuned preset on ``tasks=uniform`` (97 training cells; the 24 held-out cells are
+never sampled in training), and the multi-task policy-gradient baseline (``algo=multitask``) on the same split
+with the same number of sampled transitions. Then ``python -m memrl_trl.evaluate`` measures, on every
+held-out goal, the exact normalized return against inner steps k = 0..3K of MEMRL's adaptation (the tuned
+inner solver on F̃_i(θ; w0), anchored at the starting point w0) from three starting points:
+
+* the meta-learned w (MEMRL's run),
+* a random initialisation of the same policy (one fresh draw per repeat),
+* the multi-task w (the multitask run's checkpoint).
+
+Every starting point gets the same adaptation, so the curves differ only in where adaptation starts.
+Writes ``experiments/results/generalisation.{json,md,png}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import RESULTS, ci95, compose, mean_std, run_dir, run_trainings, write_result  # noqa: E402
+
+
+def _evaluate(run: Path, init: str, out: Path, name: str, max_steps: int, repeats: int, extra: list[str]) -> dict:
+    from memrl_trl.evaluate import evaluate_run
+
+    cached = out / f"{name}.json"
+    if cached.exists():
+        return json.loads(cached.read_text())
+    return evaluate_run(run, ["tasks.num_eval_tasks=null", f"eval.init={init}", f"eval.max_steps={max_steps}",
+                              f"eval.repeats={repeats}", f"eval.out={out}", f"eval.name={name}", *extra])
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--iterations", type=int, default=300, help="MEMRL meta-iterations T on the uniform split")
+    p.add_argument("--experiment", default="tuned", help="the MEMRL preset")
+    p.add_argument("--repeats", type=int, default=3, help="independent adaptations per goal and starting point")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--fresh", action="store_true")
+    p.add_argument("--quick", action="store_true", help="1 seed, a few iterations (a smoke test of the script)")
+    p.add_argument("overrides", nargs="*", help="extra train.py overrides for the MEMRL runs")
+    args = p.parse_args(argv)
+    seeds = args.seeds[:1] if args.quick else args.seeds
+    T = 4 if args.quick else args.iterations
+    repeats = 1 if args.quick else args.repeats
+    quick = ["inner.steps=2", "env.num_trajectories=4", "policy.hidden=16", "tasks.num_eval_tasks=3",
+             "eval_interval=2"] if args.quick else []
+    name = "generalisation" + ("_quick" if args.quick else "")
+
+    memrl = [f"experiment={args.experiment}", "tasks=uniform", f"iterations={T}", "progress=false",
+             *args.overrides, *quick]
+    cfg = compose(memrl)
+    K = int(cfg.inner.steps)
+    # the multitask baseline draws one batch per iteration where MEMRL draws K: K·T iterations sample as much
+    multitask = ["experiment=paper", "algo=multitask", "tasks=uniform", f"iterations={K * T}", "progress=false",
+                 f"env.num_trajectories={cfg.env.num_trajectories}", f"policy.hidden={cfg.policy.hidden}",
+                 f"algo.baseline={cfg.algo.baseline}", f"algo.alpha={cfg.algo.alpha}",
+                 "algo.meta_optimizer={_target_:torch.optim.Adam,_partial_:true}" if cfg.algo.meta_optimizer
+                 else "algo.meta_optimizer=null", f"eval_interval={max(1, K * T // 10)}",
+                 f"checkpoint_interval={max(1, K * T // 10)}", *quick]
+    jobs = {}
+    for s in seeds:
+        jobs[f"memrl_seed_{s}"] = [*memrl, f"seed={s}"]
+        jobs[f"multitask_seed_{s}"] = [*multitask, f"seed={s}"]
+    run_trainings(name, jobs, workers=args.workers, fresh=args.fresh)
+
+    max_steps = 3 * K
+    curves: dict[str, list[dict]] = {"meta-learned w (MEMRL)": [], "random init": [], "multitask w": []}
+    for s in seeds:
+        run = run_dir(name, f"memrl_seed_{s}")
+        out = run / "eval"
+        ev = quick[3:4]
+        curves["meta-learned w (MEMRL)"].append(_evaluate(run, "run", out, "held_out_meta", max_steps, repeats, ev))
+        curves["random init"].append(_evaluate(run, "random", out, "held_out_random", max_steps, repeats, ev))
+        curves["multitask w"].append(_evaluate(run, str(run_dir(name, f"multitask_seed_{s}")), out,
+                                               "held_out_multitask", max_steps, repeats, ev))
+
+    ks = list(range(max_steps + 1))
+    agg = {}
+    for label, runs in curves.items():
+        per_seed = [r["normalized_return_mean"] for r in runs]          # [seeds][k]
+        agg[label] = {
+            "steps": ks,
+            "normalized_return_mean": [mean_std([c[k] for c in per_seed])[0] for k in ks],
+            "std_over_seeds": [mean_std([c[k] for c in per_seed])[1] for k in ks],
+            "ci95": [[ci95([c[k] for c in per_seed])[0] for k in ks], [ci95([c[k] for c in per_seed])[1] for k in ks]],
+            "per_seed": per_seed,
+            "min_over_goals_per_seed": [r["normalized_return_min_over_goals"] for r in runs],
+        }
+    goals = curves["meta-learned w (MEMRL)"][0]["goals"]
+    meta, rand, mt = (agg[k]["normalized_return_mean"] for k in curves)
+    target = {
+        "memrl_ge_0.8_at_K": meta[K] >= 0.8,
+        "memrl_above_random_every_k_ge_1": all(meta[k] > rand[k] for k in ks[1:]),
+        "memrl_above_multitask_every_k_ge_1": all(meta[k] > mt[k] for k in ks[1:]),
+    }
+
+    from memrl_trl.plotting import plot_adaptation_curves
+
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    plot_adaptation_curves(agg, RESULTS / f"{name}.png", K=K,
+                           title=f"{len(goals)} held-out goals, {len(seeds)} seeds (band: 95% CI over seeds)")
+    show = sorted({0, 1, 2, K // 2, K, 2 * K, max_steps})
+    lines = [f"### Generalisation to {len(goals)} held-out goals (tasks=uniform, {len(seeds)} seeds, "
+             f"{repeats} adaptations per goal)", "",
+             f"MEMRL: experiment={args.experiment}, T={T} meta-iterations on the 97 training cells; multitask: "
+             f"{K * T} iterations (the same number of sampled transitions). Each starting point is adapted by "
+             f"MEMRL's inner solver (K={K} in training). Exact normalized return, mean over held-out goals, "
+             "mean ± std over seeds:", "",
+             "| starting point | " + " | ".join(f"k={k}" for k in show) + " |", "|" + "---|" * (len(show) + 1)]
+    for label, a in agg.items():
+        lines.append(f"| {label} | " + " | ".join(f"{a['normalized_return_mean'][k]:.3f} ± {a['std_over_seeds'][k]:.3f}"
+                                                  for k in show) + " |")
+    lines += ["", "Targets of issue 5: " + ", ".join(f"{k}: {'met' if v else 'MISSED'}" for k, v in target.items()),
+              "", f"![{name}]({name}.png)"]
+    data = {"seeds": seeds, "iterations_memrl": T, "iterations_multitask": K * T, "K": K, "goals": goals,
+            "repeats": repeats, "curves": agg, "targets": target, "memrl_overrides": memrl,
+            "multitask_overrides": multitask}
+    write_result(name, data, "\n".join(lines))
+    return data
+
+
+if __name__ == "__main__":
+    main()
