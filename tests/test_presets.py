@@ -1,0 +1,75 @@
+"""experiment=tuned and its sweep compose, build, and keep the paper's algorithm; the paper preset is unchanged;
+the experiment scripts run end to end on tiny budgets."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from memrl_trl.meta import MEMRL
+from memrl_trl.trainer import build
+from tests.helpers import CONF, ROOT, TINY, compose_cfg
+
+
+def test_tuned_preset_composes_builds_and_keeps_the_papers_algorithm():
+    cfg = compose_cfg(["experiment=tuned"])
+    # the same algorithm: MEMRL with the paper's λ and B, step 8's aggregation (a meta-optimizer on λ(θ̃ - w))
+    assert cfg.algo._target_ == "memrl_trl.meta.MEMRL"
+    assert cfg.algo.lam == 2.0 and cfg.algo.meta_batch_size == 2 and cfg.iterations == 120
+    assert list(cfg.tasks.goals) == [[4, 4], [-4, 3], [2, -4]]
+    # the choices inside the paper's freedom
+    assert cfg.inner.optimizer._target_ == "torch.optim.Adam"
+    assert (cfg.inner.steps, cfg.inner.beta) == (24, 0.005)
+    assert cfg.algo.baseline == "leave_one_out" and cfg.algo.entropy_coeff == 0.1
+    assert cfg.algo.meta_optimizer._target_ == "torch.optim.Adam" and cfg.algo.alpha == 0.003
+    assert cfg.env.num_trajectories == 20 and cfg.policy.hidden == 256
+    parts = build(cfg)
+    try:
+        algo = parts["algo"]
+        assert isinstance(algo, MEMRL) and algo.loss.entropy_coeff == 0.1 and algo.meta_optimizer is not None
+    finally:
+        parts["train_sampler"].close()
+        parts["eval_sampler"].close()
+
+
+def test_paper_preset_has_no_entropy_bonus_and_the_literal_values():
+    cfg = compose_cfg(["experiment=paper"])
+    assert cfg.algo.entropy_coeff == 0.0 and cfg.algo.meta_optimizer is None and cfg.algo.baseline == "none"
+    assert (cfg.inner.steps, cfg.inner.beta, cfg.inner.optimizer) == (8, 0.02, None)
+    assert (cfg.algo.lam, cfg.algo.alpha, cfg.env.num_trajectories) == (2.0, 0.1, 10)
+
+
+def test_tuned_sweep_is_a_hydra_sweep_over_the_tuned_preset():
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["experiment=tuned_sweep"], return_hydra_config=True)
+    params = cfg.hydra.sweeper.params
+    assert set(params) == {"algo.entropy_coeff", "policy.hidden", "inner.steps", "seed"}
+    assert "0.1" in params["algo.entropy_coeff"].split(",") and "256" in params["policy.hidden"].split(",")
+    assert cfg.algo.entropy_coeff == 0.1 and cfg.inner.beta == 0.005      # the rest is the tuned preset
+
+
+def test_sweep_runs_under_train_py_and_the_report_tabulates_it(tmp_path):
+    sweep = tmp_path / "sweep"
+    subprocess.run([sys.executable, "train.py", "-m", "experiment=tuned_sweep", *TINY, "iterations=1",
+                    "algo.entropy_coeff=0,0.1", "policy.hidden=8", "inner.steps=2", "seed=0",
+                    f"hydra.sweep.dir={sweep}"], cwd=ROOT, check=True, capture_output=True, timeout=300)
+    assert len(list(sweep.glob("*/summary.json"))) == 2
+    env = {"MEMRL_RESULTS_DIR": str(tmp_path / "res"), "PATH": ""}
+    subprocess.run([sys.executable, "experiments/sweep_report.py", str(sweep), "--name", "s"], cwd=ROOT,
+                   check=True, capture_output=True, timeout=120, env=env)
+    rows = json.loads((tmp_path / "res" / "s.json").read_text())["rows"]
+    assert sorted(r["config"][0] for r in rows) == ["algo.entropy_coeff=0", "algo.entropy_coeff=0.1"]
+
+
+@pytest.mark.slow
+def test_seeds_script_quick(tmp_path):
+    env = {"MEMRL_RESULTS_DIR": str(tmp_path / "res"), "MEMRL_RUNS_DIR": str(tmp_path / "runs"), "PATH": ""}
+    subprocess.run([sys.executable, "experiments/seeds.py", "--experiment", "paper", "--quick",
+                    "env.num_trajectories=3", "policy.hidden=8"], cwd=ROOT, check=True, capture_output=True,
+                   timeout=600, env=env)
+    data = json.loads((tmp_path / "res" / "paper_seeds_quick.json").read_text())
+    assert data["seeds"] == [0, 1] and data["iterations"] == 10
+    assert set(data["targets"]) >= {"adapted_mean_per_task_ge_0.9", "no_seed_below_0.8"}
+    assert (tmp_path / "res" / "paper_seeds_quick.png").exists()
