@@ -42,6 +42,8 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("sweep_dir", type=Path)
     p.add_argument("--name", default="tuned_sweep", help="stem of the result files")
+    p.add_argument("--sweep-command", default="python train.py -m experiment=tuned_sweep",
+                   help="how the runs were made (written into the report)")
     args = p.parse_args(argv)
     groups = collect(args.sweep_dir)
     if not groups:
@@ -65,7 +67,8 @@ def main(argv=None) -> dict:
         lines.append(f"| {' '.join(r['config'])} | {len(r['seeds'])} | "
                      f"{r['task_mean'][0]:.3f} ± {r['task_mean'][1]:.3f} | {r['min_task_mean_over_seeds']:.3f} | "
                      f"{r['worst_task_any_seed']:.3f} | {per_seed} |")
-    data = {"sweep_dir": str(args.sweep_dir), "rows": rows}
+    lines += ["", f"Runs: `{args.sweep_command}` ({sum(len(r['seeds']) for r in rows)} runs in {args.sweep_dir})."]
+    data = {"sweep_dir": str(args.sweep_dir), "sweep_command": args.sweep_command, "rows": rows}
     write_result(args.name, data, "\n".join(lines))
     return data
 
