@@ -104,14 +104,14 @@ def mean_std(xs: list[float]) -> tuple[float, float]:
     return statistics.fmean(xs), (statistics.stdev(xs) if len(xs) > 1 else 0.0)
 
 
-def ci95(xs: list[float]) -> tuple[float, float]:
-    """Student-t 95% confidence interval of the mean over seeds."""
+def ci95(xs: list[float], low: float = 0.0, high: float = 1.0) -> tuple[float, float]:
+    """Student-t 95% confidence interval of the mean over seeds, clipped to [low, high] (normalized returns)."""
     m, s = mean_std(xs)
     n = len(xs)
     if n < 2:
         return m, m
     half = _T95.get(n - 1, 1.96) * s / math.sqrt(n)
-    return m - half, m + half
+    return max(low, m - half), min(high, m + half)
 
 
 def fmt(m: float, s: float) -> str:

@@ -127,7 +127,7 @@ def main(argv=None) -> dict:
     RESULTS.mkdir(parents=True, exist_ok=True)
     _plot(curves, RESULTS / f"{name}.png", args.setting, len(seeds))
     lines = [f"### MEMRL and the baselines, setting={args.setting}: exact normalized adapted return at the end "
-             f"({len(seeds)} seeds, mean [95% CI])", "",
+             f"({len(seeds)} seeds, mean [95% CI, Student t, clipped to [0, 1]])", "",
              "| algo | iterations | sampled transitions | "
              + " | ".join(f"task {i} {tuple(g)}" for i, g in enumerate(goals))
              + " | mean over tasks | meta w (mean over tasks) |", "|" + "---|" * (len(goals) + 5)]

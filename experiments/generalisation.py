@@ -120,7 +120,27 @@ def main(argv=None) -> dict:
     for label, a in agg.items():
         lines.append(f"| {label} | " + " | ".join(f"{a['normalized_return_mean'][k]:.3f} ± {a['std_over_seeds'][k]:.3f}"
                                                   for k in show) + " |")
-    lines += ["", "Targets of issue 5: " + ", ".join(f"{k}: {'met' if v else 'MISSED'}" for k, v in target.items()),
+    def above_from(ref: list[float]) -> int | None:
+        """The first k from which MEMRL's curve stays above ``ref`` (None if it ends below)."""
+        ks_below = [k for k in ks if meta[k] <= ref[k]]
+        last = max(ks_below, default=-1)
+        return None if last == ks[-1] else last + 1
+
+    from_random, from_multitask = above_from(rand), above_from(mt)
+    target["memrl_above_random_from_k"] = from_random
+    target["memrl_above_multitask_from_k"] = from_multitask
+    lines += ["", f"MEMRL's curve is above the random initialisation's for every k ≥ {from_random} and above the "
+              f"multitask w's for every k ≥ {from_multitask}; held-out goals whose adaptation from the meta-learned "
+              f"w ends lowest at k = K: " + ", ".join(
+                  f"{tuple(g)} {v:.2f}" for g, v in sorted(
+                      zip(goals, [sum(r["normalized_return_per_goal"][i][K] for r in curves["meta-learned w (MEMRL)"])
+                                  / len(seeds) for i in range(len(goals))]), key=lambda x: x[1])[:3]) + ".",
+              "", "The multitask references collapse to a deterministic policy (seed 0: straight to (5, 0) and stay; multi-task PG on goals spread over the "
+              "whole grid settles on one deterministic path); in float32 its softmax is saturated on most "
+              "cells, every sampled trajectory is the same, and the leave-one-out estimate and the entropy "
+              "bonus's gradient are zero, so adaptation cannot leave it (a flat curve).",
+              "", "Targets of issue 5: " + ", ".join(f"{k}: {'met' if v else 'MISSED'}" for k, v in target.items()
+                                                    if isinstance(v, bool)),
               "", f"![{name}]({name}.png)"]
     data = {"seeds": seeds, "iterations_memrl": T, "iterations_multitask": K * T, "K": K, "goals": goals,
             "repeats": repeats, "curves": agg, "targets": target, "memrl_overrides": memrl,

@@ -73,3 +73,21 @@ def test_seeds_script_quick(tmp_path):
     assert data["seeds"] == [0, 1] and data["iterations"] == 10
     assert set(data["targets"]) >= {"adapted_mean_per_task_ge_0.9", "no_seed_below_0.8"}
     assert (tmp_path / "res" / "paper_seeds_quick.png").exists()
+
+
+@pytest.mark.slow
+def test_generalisation_and_baselines_scripts_quick(tmp_path):
+    env = {"MEMRL_RESULTS_DIR": str(tmp_path / "res"), "MEMRL_RUNS_DIR": str(tmp_path / "runs"), "PATH": ""}
+    subprocess.run([sys.executable, "experiments/generalisation.py", "--quick"], cwd=ROOT, check=True,
+                   capture_output=True, timeout=900, env=env)
+    gen = json.loads((tmp_path / "res" / "generalisation_quick.json").read_text())
+    assert set(gen["curves"]) == {"meta-learned w (MEMRL)", "random init", "multitask w"}
+    assert all(len(c["normalized_return_mean"]) == 3 * gen["K"] + 1 for c in gen["curves"].values())
+    subprocess.run([sys.executable, "experiments/baselines.py", "--quick", "--algos", "memrl", "reptile",
+                    "multitask"], cwd=ROOT, check=True, capture_output=True, timeout=900, env=env)
+    base = json.loads((tmp_path / "res" / "baselines_paper_quick.json").read_text())
+    t = base["table"]
+    # equal budgets: multitask draws 1 batch per iteration where MEMRL and Reptile draw K = 8
+    budget = {a: t[a]["sampled_transitions"] for a in ("memrl", "reptile", "multitask")}
+    assert len(set(budget.values())) == 1, budget
+    assert t["multitask"]["iterations"] == 8 * t["memrl"]["iterations"]
