@@ -135,10 +135,11 @@ def main(argv=None) -> dict:
                   f"{tuple(g)} {v:.2f}" for g, v in sorted(
                       zip(goals, [sum(r["normalized_return_per_goal"][i][K] for r in curves["meta-learned w (MEMRL)"])
                                   / len(seeds) for i in range(len(goals))]), key=lambda x: x[1])[:3]) + ".",
-              "", "The multitask references collapse to a deterministic policy (seed 0: straight to (5, 0) and stay; multi-task PG on goals spread over the "
-              "whole grid settles on one deterministic path); in float32 its softmax is saturated on most "
-              "cells, every sampled trajectory is the same, and the leave-one-out estimate and the entropy "
-              "bonus's gradient are zero, so adaptation cannot leave it (a flat curve).",
+              "", "The multitask references collapse to a deterministic policy (seed 0: straight to (5, 0) and "
+              "stay; multi-task PG on goals spread over the whole grid settles on one deterministic path); in "
+              "float32 its softmax is saturated on most cells, every sampled trajectory is the same, and the "
+              "leave-one-out estimate and the entropy bonus's gradient are zero, so adaptation cannot leave it "
+              "(a flat curve).",
               "", "Targets of issue 5: " + ", ".join(f"{k}: {'met' if v else 'MISSED'}" for k, v in target.items()
                                                     if isinstance(v, bool)),
               "", f"![{name}]({name}.png)"]
