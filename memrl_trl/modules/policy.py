@@ -20,7 +20,8 @@ from torchrl.modules import ProbabilisticActor
 
 from memrl_trl.modules.distributions import InverseCDFCategorical
 
-__all__ = ["DISTRIBUTIONS", "TaskBatchedLinear", "PolicyNetwork", "make_policy", "stack_params"]
+__all__ = ["DISTRIBUTIONS", "TaskBatchedLinear", "PolicyNetwork", "TabularSoftmaxNetwork", "make_policy",
+           "make_tabular_policy", "stack_params"]
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
 _ACTIVATION_FNS = {"tanh": torch.tanh, "relu": torch.relu, "elu": nn.functional.elu, "silu": nn.functional.silu}
@@ -130,8 +131,78 @@ class PolicyNetwork(nn.Module):
         return forward
 
 
+class TabularSoftmaxNetwork(nn.Module):
+    """Logits of the tabular softmax policy π(a|s; θ) = softmax(θ[s, :]): one free logit per cell and action.
+
+    Not the paper's policy; the parameterisation under which the paper's Assumption (J_i L-smooth, so that
+    λ > L̂ makes every inner problem strongly concave) holds globally: softmax logits have bounded first and
+    second derivatives, so ∇²J_i is bounded on all of θ-space, unlike the MLP, whose curvature grows as it
+    sharpens. ``experiments/theorem1.py`` checks Theorem 1 with it.
+
+    The table accepts task-stacked parameters like :class:`TaskBatchedLinear`: a table ``[B, S, A]`` answers
+    the observations ``[B, ...]`` of task i from slice i.
+
+    Args:
+        size: grid half-width (cells ``{-size..size}²``, S = (2·size+1)²; the cell index is x-major, as in
+            :class:`~memrl_trl.exact.TabularGrid`).
+        num_actions: number of discrete actions.
+        init_std: standard deviation of the initial logits (0: the uniform policy).
+    """
+
+    def __init__(self, size: int = 5, num_actions: int = 5, init_std: float = 0.0):
+        super().__init__()
+        if size < 1 or size != int(size):
+            raise ValueError(f"TabularSoftmaxNetwork needs an integer grid half-width size >= 1; got {size!r}.")
+        if init_std < 0:
+            raise ValueError(f"policy.init_std must be >= 0; got {init_std}.")
+        self.size, self.side = int(size), 2 * int(size) + 1
+        self.logits = nn.Parameter(init_std * torch.randn(self.side**2, num_actions))
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        c = observation.round().long() + self.size
+        if bool(((c < 0) | (c >= self.side)).any()):
+            raise ValueError(f"observations must be cells of the {self.side}x{self.side} grid "
+                             f"({{-{self.size}..{self.size}}}²); got values in "
+                             f"[{observation.min().item()}, {observation.max().item()}].")
+        idx = c[..., 0] * self.side + c[..., 1]                                   # [*batch]
+        table = self.logits
+        if table.dim() == 2:
+            return table[idx]
+        B = table.shape[0]
+        if idx.shape[0] != B:
+            raise ValueError(f"task-stacked parameters have task dims {(B,)} but the input's leading dims are "
+                             f"{(idx.shape[0],)}; the input batch must start with the parameters' batch.")
+        flat = idx.reshape(B, -1, 1).expand(-1, -1, table.shape[-1])
+        return table.gather(1, flat).view(*idx.shape, table.shape[-1])
+
+
 #: action distributions of the policy: the same categorical π, sampled differently (see modules/distributions.py)
 DISTRIBUTIONS = {"inverse_cdf": InverseCDFCategorical, "torch": torch.distributions.Categorical}
+
+
+def _seeded(seed: int | None, build: Callable[[], nn.Module]) -> nn.Module:
+    """``build()`` under ``torch.manual_seed(seed)`` without disturbing the global generator afterwards."""
+    if seed is None:
+        return build()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return build()
+
+
+def _actor(net: nn.Module, num_actions: int, distribution: str, device) -> ProbabilisticActor:
+    """``net`` (observation -> logits) as a categorical ``ProbabilisticActor`` on ``device``."""
+    if distribution not in DISTRIBUTIONS:
+        raise ValueError(f"policy.distribution must be one of {sorted(DISTRIBUTIONS)}; got {distribution!r}.")
+    if device is not None:
+        net = net.to(device)
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=["observation"], out_keys=["logits"]),
+        in_keys=["logits"],
+        out_keys=["action"],
+        spec=CategoricalSpec(num_actions, device=device),
+        distribution_class=DISTRIBUTIONS[distribution],
+        return_log_prob=False,
+    )
 
 
 def make_policy(num_actions: int = 5, obs_scale: float = 5.0, hidden: int = 64, depth: int = 2,
@@ -156,24 +227,26 @@ def make_policy(num_actions: int = 5, obs_scale: float = 5.0, hidden: int = 64, 
     >>> sorted(actor.out_keys)
     ['action', 'logits']
     """
-    if distribution not in DISTRIBUTIONS:
-        raise ValueError(f"policy.distribution must be one of {sorted(DISTRIBUTIONS)}; got {distribution!r}.")
-    if seed is not None:
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            net = PolicyNetwork(num_actions, obs_scale, hidden, depth, activation)
-    else:
-        net = PolicyNetwork(num_actions, obs_scale, hidden, depth, activation)
-    if device is not None:
-        net = net.to(device)
-    return ProbabilisticActor(
-        TensorDictModule(net, in_keys=["observation"], out_keys=["logits"]),
-        in_keys=["logits"],
-        out_keys=["action"],
-        spec=CategoricalSpec(num_actions, device=device),
-        distribution_class=DISTRIBUTIONS[distribution],
-        return_log_prob=False,
-    )
+    net = _seeded(seed, lambda: PolicyNetwork(num_actions, obs_scale, hidden, depth, activation))
+    return _actor(net, num_actions, distribution, device)
+
+
+def make_tabular_policy(num_actions: int = 5, obs_scale: float = 5.0, init_std: float = 0.0,
+                        seed: int | None = None, distribution: str = "inverse_cdf",
+                        device: str | torch.device | None = None) -> ProbabilisticActor:
+    """The tabular softmax policy (:class:`TabularSoftmaxNetwork`) as a ``ProbabilisticActor``.
+
+    Takes the same arguments as :func:`make_policy` where they apply (``policy=tabular`` in the config);
+    ``obs_scale`` is the grid half-width, which the trainer passes to both.
+
+    >>> actor = make_tabular_policy(obs_scale=5)
+    >>> next(actor.parameters()).shape
+    torch.Size([121, 5])
+    """
+    if obs_scale != int(obs_scale):
+        raise ValueError(f"the tabular policy needs an integer grid half-width as obs_scale; got {obs_scale}.")
+    net = _seeded(seed, lambda: TabularSoftmaxNetwork(int(obs_scale), num_actions, init_std))
+    return _actor(net, num_actions, distribution, device)
 
 
 def stack_params(params: TensorDictBase, num_tasks: int) -> TensorDictBase:
