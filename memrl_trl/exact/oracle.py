@@ -17,6 +17,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.exact.tabular import TabularGrid
+from memrl_trl.objectives.moreau import squared_distance
 
 __all__ = ["ExactOracle", "is_exact"]
 
@@ -90,6 +91,15 @@ class ExactOracle:
             **{"return": J.detach()},
             return_mean=J.detach().mean(),
         )
+
+    def proximal_objective(self, params: TensorDictBase, anchor: TensorDictBase, lam: float) -> TensorDictBase:
+        """The exact inner objective of MEMRL, -F_i(θ_i) = -J_i(θ_i) + λ/2‖θ_i - w_i‖², split into losses.
+
+        :meth:`objective` plus ``loss_proximal`` = Σ_i λ/2‖θ_i - w_i‖² and ``proximal`` (per task, detached),
+        the exact counterpart of :class:`~memrl_trl.objectives.MoreauProximalLoss`'s output.
+        """
+        prox = 0.5 * lam * squared_distance(params, anchor)
+        return self.objective(params).set("loss_proximal", prox.sum()).set("proximal", prox.detach())
 
     def sample(self, params: TensorDictBase | None = None) -> TensorDictBase:
         """Sampled trajectories from the wrapped sampler (diagnostics only; gradients never use them)."""

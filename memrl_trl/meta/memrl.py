@@ -19,7 +19,7 @@ from tensordict import TensorDictBase
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
 from memrl_trl.exact.oracle import is_exact
 from memrl_trl.meta.base import MetaAlgorithm, MetaStep
-from memrl_trl.objectives.moreau import MoreauProximalLoss, envelope_gradient, squared_distance
+from memrl_trl.objectives.moreau import MoreauProximalLoss, envelope_gradient
 
 __all__ = ["MEMRL"]
 
@@ -76,9 +76,7 @@ class MEMRL(MetaAlgorithm):
                 if self.loss.entropy_coeff:
                     raise ValueError("algo.entropy_coeff is a bonus on sampled states and has no exact "
                                      "counterpart here; set algo.entropy_coeff=0 with exact=true.")
-                out = sampler.objective(theta)
-                prox = 0.5 * self.lam * squared_distance(theta, w)
-                return out.set("loss_proximal", prox.sum()).set("proximal", prox.detach())
+                return sampler.proximal_objective(theta, w, self.lam)
             return self.loss(sampler.sample(theta), params=theta, anchor=w)
 
         return self.inner.solve(w, objective, steps=steps)
