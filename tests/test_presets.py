@@ -91,3 +91,17 @@ def test_generalisation_and_baselines_scripts_quick(tmp_path):
     budget = {a: t[a]["sampled_transitions"] for a in ("memrl", "reptile", "multitask")}
     assert len(set(budget.values())) == 1, budget
     assert t["multitask"]["iterations"] == 8 * t["memrl"]["iterations"]
+
+
+@pytest.mark.slow
+def test_theorem1_script_quick(tmp_path):
+    env = {"MEMRL_RESULTS_DIR": str(tmp_path / "res"), "MEMRL_RUNS_DIR": str(tmp_path / "runs"), "PATH": ""}
+    subprocess.run([sys.executable, "experiments/theorem1.py", "--quick"], cwd=ROOT, check=True,
+                   capture_output=True, timeout=600, env=env)
+    data = json.loads((tmp_path / "res" / "theorem1_quick.json").read_text())
+    exact, inexact, literal = data["series"]
+    assert (exact["eta"], exact["nu"], inexact["nu"], literal["eta"]) == (2.0, 0.0, 0.3, 1.0)
+    assert [r["T"] for r in exact["rows"]] == [4, 8, 16]
+    assert all(r["mean"] > 0 for ser in data["series"] for r in ser["rows"])
+    assert 0 < data["max_curvature"] < data["lam"]
+    assert (tmp_path / "res" / "theorem1_quick.png").exists()
