@@ -57,24 +57,27 @@ class PolicyGradientMeta(MetaAlgorithm):
     Args:
         policy: the policy; its parameters are w.
         inner: the inner solver; its K, β, ν and optimizer drive the plain-PG adaptation (no proximal term).
+        alpha: α, the meta step size of w ← w + α · direction (or the meta-optimizer's learning rate).
         meta_batch_size: B, tasks per iteration.
         gamma: discount γ.
         baseline: variance-reduction baseline of the estimator (``"none"`` as in the paper).
-        meta_lr: step size of the meta update w ← w + meta_lr · direction.
         meta_optimizer: ``None`` for that plain step, or a ``torch.optim`` class / partial taking
-            ``(params, lr=meta_lr)`` that receives -direction as the gradient of w.
+            ``(params, lr=alpha)`` that receives -direction as the gradient of w.
+        lr_name: the config key of the step size, for error messages (Reptile's is ``epsilon``).
+
+    FO-MAML and multi-task PG take exactly these arguments; MAML and Reptile add checks of their own.
     """
 
-    def __init__(self, policy, inner: ProximalAscent, meta_batch_size: int = 2, gamma: float = 0.99,
-                 baseline: str = "none", meta_lr: float = 0.1,
+    def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
+                 gamma: float = 0.99, baseline: str = "none",
                  meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, lr_name: str = "alpha"):
         super().__init__(policy, meta_batch_size)
-        if not meta_lr > 0:
-            raise ValueError(f"algo.{lr_name} (the meta step size) must be > 0; got {meta_lr!r}.")
+        if not alpha > 0:
+            raise ValueError(f"algo.{lr_name} (the meta step size) must be > 0; got {alpha!r}.")
         self.loss = PolicyGradientLoss(policy, gamma=gamma, baseline=baseline)
-        self.inner, self.meta_lr = inner, float(meta_lr)
+        self.inner, self.alpha = inner, float(alpha)
         if meta_optimizer is not None:
-            self.meta_optimizer = meta_optimizer(list(self.w.values(True, True)), lr=self.meta_lr)
+            self.meta_optimizer = meta_optimizer(list(self.w.values(True, True)), lr=self.alpha)
 
     @property
     def w(self) -> TensorDictBase:
@@ -90,10 +93,10 @@ class PolicyGradientMeta(MetaAlgorithm):
 
     @torch.no_grad()
     def apply_direction(self, direction: TensorDictBase) -> None:
-        """w ← w + meta_lr · direction (or one meta-optimizer step on -direction)."""
+        """w ← w + α · direction (or one meta-optimizer step on -direction)."""
         if self.meta_optimizer is None:
             for p, g in zip(self.w.values(True, True), direction.values(True, True)):
-                p.add_(g, alpha=self.meta_lr)
+                p.add_(g, alpha=self.alpha)
             return
         for p, g in zip(self.w.values(True, True), direction.values(True, True)):
             p.grad = -g.clone()

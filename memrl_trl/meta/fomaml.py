@@ -11,11 +11,6 @@ Memory does not grow with K: nothing of the inner steps is kept.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
-import torch
-
-from memrl_trl.adaptation.proximal import ProximalAscent
 from memrl_trl.meta.common import PolicyGradientMeta
 
 __all__ = ["FOMAML"]
@@ -24,7 +19,7 @@ __all__ = ["FOMAML"]
 class FOMAML(PolicyGradientMeta):
     """First-order MAML; the inner solver may be any first-order method (``inner=sgd`` or ``inner=adam``).
 
-    Args:
+    Args (those of :class:`~memrl_trl.meta.common.PolicyGradientMeta`):
         policy: the policy; its parameters are w.
         inner: the inner solver (K, β, ν, optimizer) of the plain-PG adaptation.
         alpha: α, the meta step size (or the meta-optimizer's learning rate).
@@ -35,13 +30,6 @@ class FOMAML(PolicyGradientMeta):
     """
 
     name = "fomaml"
-
-    def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
-                 gamma: float = 0.99, baseline: str = "none",
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
-        super().__init__(policy, inner, meta_batch_size=meta_batch_size, gamma=gamma, baseline=baseline,
-                         meta_lr=alpha, meta_optimizer=meta_optimizer)
-        self.alpha = float(alpha)
 
     def meta_gradient(self, sampler):
         """(1/B) Σ_i ∇̂J_i(θ̃_i) on a fresh outer batch, the adaptation, and the outer diagnostics."""

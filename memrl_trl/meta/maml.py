@@ -104,8 +104,7 @@ class MAML(PolicyGradientMeta):
                 "optimizer: null (use inner=sgd); FO-MAML and Reptile accept any inner optimizer."
             )
         super().__init__(policy, inner, meta_batch_size=meta_batch_size, gamma=gamma, baseline=baseline,
-                         meta_lr=alpha, meta_optimizer=meta_optimizer)
-        self.alpha = float(alpha)
+                         alpha=alpha, meta_optimizer=meta_optimizer)
         self.gamma, self.baseline = float(gamma), baseline
 
     def inner_objective(self, source, theta: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:

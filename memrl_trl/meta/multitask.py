@@ -11,11 +11,6 @@ meta-learning adds over a good joint initialisation.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
-import torch
-
-from memrl_trl.adaptation.proximal import ProximalAscent
 from memrl_trl.meta.base import MetaStep
 from memrl_trl.meta.common import PolicyGradientMeta, no_adaptation, td_norm
 
@@ -25,7 +20,7 @@ __all__ = ["MultiTask"]
 class MultiTask(PolicyGradientMeta):
     """Joint policy gradient over the tasks of each meta-batch.
 
-    Args:
+    Args (those of :class:`~memrl_trl.meta.common.PolicyGradientMeta`):
         policy: the policy; its parameters are w.
         inner: the inner solver, used only by ``adapt`` (evaluation).
         alpha: α, the step size (or the meta-optimizer's learning rate).
@@ -36,13 +31,6 @@ class MultiTask(PolicyGradientMeta):
     """
 
     name = "multitask"
-
-    def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
-                 gamma: float = 0.99, baseline: str = "none",
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
-        super().__init__(policy, inner, meta_batch_size=meta_batch_size, gamma=gamma, baseline=baseline,
-                         meta_lr=alpha, meta_optimizer=meta_optimizer)
-        self.alpha = float(alpha)
 
     def step(self, sampler) -> MetaStep:
         theta = self.w.data.expand(sampler.num_tasks)

@@ -45,7 +45,7 @@ class Reptile(PolicyGradientMeta):
             raise ValueError(f"algo.epsilon (Reptile's ε) must be in (0, 1] so that w moves towards mean θ̃ "
                              f"without overshooting; got {epsilon!r}.")
         super().__init__(policy, inner, meta_batch_size=meta_batch_size, gamma=gamma, baseline=baseline,
-                         meta_lr=epsilon, meta_optimizer=meta_optimizer, lr_name="epsilon")
+                         alpha=epsilon, meta_optimizer=meta_optimizer, lr_name="epsilon")
         self.epsilon = float(epsilon)
 
     def step(self, sampler) -> MetaStep:
