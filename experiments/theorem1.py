@@ -114,7 +114,7 @@ def _label(eta: float, nu: float) -> str:
     return f"α = {'' if eta == 1 else f'{eta:g}·'}1/(2√T), {inner}"
 
 
-def plot(series: list[dict], path: Path, lam: float) -> None:
+def plot(series: list[dict], path: Path, lam: float, bound: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -131,10 +131,11 @@ def plot(series: list[dict], path: Path, lam: float) -> None:
         if ser["nu"]:
             ax.axhline(ser["nu"] ** 2, color=color, ls=":", lw=1)
             ax.text(Ts[0], ser["nu"] ** 2 * 1.08, f"ν² = {ser['nu'] ** 2:.2g}", color=color, fontsize=8)
-    main = series[0]["rows"]
-    T_last, y_last = main[-1]["T"], main[-1]["mean"]
-    ax.loglog([r["T"] for r in main], [y_last * math.sqrt(T_last / r["T"]) for r in main], "k:", lw=1.2,
-              label="∝ 1/√T")
+    main, eta = series[0]["rows"], series[0]["eta"]
+    Ts = [r["T"] for r in main]
+    ax.loglog(Ts, [main[-1]["mean"] * math.sqrt(main[-1]["T"] / T) for T in Ts], "k:", lw=1.2, label="∝ 1/√T")
+    ax.loglog(Ts, [bound / (eta * math.sqrt(T)) for T in Ts], "k-", lw=0.8,
+              label=f"2(J̄* - V(w⁰))/(η√T), η = {eta:g}")
     ax.set_xlabel("T (meta-iterations, each run with its own α)")
     ax.set_ylabel("(1/T) Σ_t ‖∇V(w^t)‖²")
     ax.set_title(f"Theorem 1, exact oracle, tabular policy (λ = {lam:g}, B = 2 of 3 tasks; band: min-max "
@@ -198,8 +199,15 @@ def main(argv=None) -> dict:
         series.append({"eta": eta, "nu": nu, "rows": rows, "slope_last3": slope})
 
     curv = max(r["max_curvature"] for r in runs)
+    # the deterministic part of the bound: Σ_t α‖∇V(w^t)‖² ≤ V(w^T) - V(w⁰) + O(α²) and V_i ≤ J*_i, so
+    # (1/T)Σ_t ‖∇V(w^t)‖² ≲ 2(J̄* - V(w⁰))/(η√T) when the meta-batch holds every task
+    from memrl_trl.trainer import build
+
+    parts = build(compose(overrides(args.T[0], 0.0, args.lam, args.smoothness, args.seeds[0], args.eta)))
+    j_star = float(parts["tabular"].optimal_return(parts["eval_goals"]).mean())
+    bound = 2 * (j_star - runs[0]["V"][0])
     RESULTS.mkdir(parents=True, exist_ok=True)
-    plot(series, RESULTS / f"{name}.png", args.lam)
+    plot(series, RESULTS / f"{name}.png", args.lam, bound)
     Ts = sorted({r["T"] for ser in series for r in ser["rows"]})
     lines = [f"### Theorem 1 with the exact oracle (λ = {args.lam:g})", "",
              "`policy=tabular exact=true env.start=uniform`, B = 2 of the 3 paper tasks per iteration, each run "
@@ -213,10 +221,14 @@ def main(argv=None) -> dict:
         slope = f"{ser['slope_last3']:.2f}" if ser["slope_last3"] is not None else "-"
         lines.append(f"| {_label(ser['eta'], ser['nu'])} | {len(ser['rows'][0]['seeds'])} | "
                      + " | ".join(cells) + f" | {slope} |")
-    lines += ["", f"Largest eigenvalue of ∇²J_i measured at the probed w^t and θ̂_i: {curv:.3f} "
+    lines += ["", f"Mean optimal return J̄* = {j_star:.2f} and V(w⁰) = {runs[0]['V'][0]:.2f}: the deterministic "
+              f"part of the bound, 2(J̄* - V(w⁰))/(η√T), is {bound / (args.eta * math.sqrt(args.T[-1])):.2e} at "
+              f"T = {args.T[-1]} for η = {args.eta:g}.",
+              "", f"Largest eigenvalue of ∇²J_i measured at the probed w^t and θ̂_i: {curv:.3f} "
               f"(λ = {args.lam:g}; the inner step uses L̂ = {args.smoothness:g}).",
               "", f"![{name}]({name}.png)"]
     data = {"lam": args.lam, "smoothness": args.smoothness, "probes": args.probes, "max_curvature": curv,
+            "J_star_mean": j_star, "V_w0": runs[0]["V"][0],
             "series": series,
             "runs": [{k: v for k, v in r.items() if k not in ("grad_sq", "V", "probe_t")} for r in runs]}
     write_result(name, data, "\n".join(lines))
