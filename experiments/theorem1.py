@@ -1,6 +1,6 @@
 """Item 6 of issue 5: Theorem 1 checked with the exact oracle.
 
-    python experiments/theorem1.py       # about 40 min on a 2-core machine; every run is cached (resumable)
+    python experiments/theorem1.py       # about an hour on a 2-core machine; every run is cached (resumable)
 
 Theorem 1 (DESIGN.md): with λ > L̂ (every J_i L̂-smooth) and α = 1/(2√T), MEMRL's iterates satisfy
 
@@ -23,7 +23,7 @@ The setting, and why:
   with it, which leaves θ̂_i unchanged) runs exactly the iterates of α = η/(2√T), with ‖∇V‖² scaled by η². With
   α = c/(2√T) the iterates travel a gradient-flow time c√T/2, and this problem needs about 50 of it to pass
   its initial climb; with the literal c = 1 that is T ≈ 10⁴ before the O(1/√T) regime even starts, so the η = 1
-  series (first seed, up to T = 10⁴) shows the climb and the η = 10 series the rate.
+  series (first seed, T ≤ 3000) shows the climb and the η = 10 series the rate.
 * The inner solver is plain ascent with β = 1/(λ + L̂) and K large enough that ν alone stops it: ν = 0 means
   ‖∇F̃‖ ≤ 1e-5, the exact inner solution; ν > 0 stops early, which biases θ̃_i towards w (a task whose
   ‖∇J_i(w)‖ ≤ ν does not move at all; ‖∇J_i(w⁰)‖ ≈ 0.16 here).
@@ -153,7 +153,8 @@ def main(argv=None) -> dict:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="seeds of the exact-inner series")
     p.add_argument("--nu", type=float, nargs="*", default=[0.1, 0.15], help="inexact inner tolerances ν")
     p.add_argument("--nu-seeds", type=int, default=2, help="seeds of each ν > 0 series (the first ones)")
-    p.add_argument("--literal-T", type=int, nargs="*", default=[100, 1000, 10000],
+    p.add_argument("--nu-T", type=int, nargs="+", default=[100, 300, 1000, 3000], help="T's of the ν > 0 series")
+    p.add_argument("--literal-T", type=int, nargs="*", default=[100, 1000, 3000],
                    help="T's of the η = 1 series (the literal α = 1/(2√T); first seed only); none to skip")
     p.add_argument("--lam", type=float, default=2.0)
     p.add_argument("--smoothness", type=float, default=0.5,
@@ -165,13 +166,14 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     if args.quick:
         args.T, args.seeds, args.nu, args.nu_seeds, args.literal_T = [4, 8, 16], args.seeds[:1], [0.3], 1, [4]
+        args.nu_T = args.T
         args.eta, args.probes, args.curvature_points = 2.0, 4, 1
     _single_thread()
     name = "theorem1" + ("_quick" if args.quick else "")
     cache = RUNS / name
     cache.mkdir(parents=True, exist_ok=True)
     plan = [(args.eta, 0.0, args.seeds, args.T)]
-    plan += [(args.eta, nu, args.seeds[:args.nu_seeds], args.T) for nu in args.nu]
+    plan += [(args.eta, nu, args.seeds[:args.nu_seeds], args.nu_T) for nu in args.nu]
     if args.literal_T:
         plan.append((1.0, 0.0, args.seeds[:1], args.literal_T))
 
