@@ -1,6 +1,6 @@
 """Exact Moreau envelopes and curvature, for checking the paper's assumptions and Theorem 1.
 
-For task i and anchor w the Moreau envelope (Section II, eq. 5 of the paper) is
+For task i and anchor w the Moreau envelope (Section II of the paper) is
 
     V_i(w) = max_θ J_i(θ) - λ/2 ‖θ - w‖²,     ∇V_i(w) = λ(θ̂_i(w) - w),
 
