@@ -153,7 +153,6 @@ def main(argv=None) -> dict:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="seeds of the exact-inner series")
     p.add_argument("--nu", type=float, nargs="*", default=[0.1, 0.15], help="inexact inner tolerances ν")
     p.add_argument("--nu-seeds", type=int, default=2, help="seeds of each ν > 0 series (the first ones)")
-    p.add_argument("--nu-T", type=int, nargs="+", default=[100, 300, 1000, 3000], help="T's of the ν > 0 series")
     p.add_argument("--literal-T", type=int, nargs="*", default=[100, 1000, 3000],
                    help="T's of the η = 1 series (the literal α = 1/(2√T); first seed only); none to skip")
     p.add_argument("--lam", type=float, default=2.0)
@@ -166,14 +165,13 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     if args.quick:
         args.T, args.seeds, args.nu, args.nu_seeds, args.literal_T = [4, 8, 16], args.seeds[:1], [0.3], 1, [4]
-        args.nu_T = args.T
         args.eta, args.probes, args.curvature_points = 2.0, 4, 1
     _single_thread()
     name = "theorem1" + ("_quick" if args.quick else "")
     cache = RUNS / name
     cache.mkdir(parents=True, exist_ok=True)
     plan = [(args.eta, 0.0, args.seeds, args.T)]
-    plan += [(args.eta, nu, args.seeds[:args.nu_seeds], args.nu_T) for nu in args.nu]
+    plan += [(args.eta, nu, args.seeds[:args.nu_seeds], args.T) for nu in args.nu]
     if args.literal_T:
         plan.append((1.0, 0.0, args.seeds[:1], args.literal_T))
 
