@@ -115,22 +115,20 @@ def _label(eta: float, nu: float) -> str:
 
 
 def plot(series: list[dict], path: Path, lam: float, bound: float) -> None:
+    """Left: the theorem's average against T; right: the last iterate's ‖∇V(w^T)‖², where the ν floor shows."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.8, 4.6))
+    fig, (ax, ax_last) = plt.subplots(1, 2, figsize=(11.5, 4.6))
     colors = iter(["C0", "C1", "C2", "C3", "C4", "C5"])
     for ser in series:
         rows, color = ser["rows"], ("0.5" if ser["eta"] == 1 else next(colors))
-        Ts = [r["T"] for r in rows]
-        ax.loglog(Ts, [r["mean"] for r in rows], "o-" if ser["eta"] != 1 else "s--", color=color,
-                  label=_label(ser["eta"], ser["nu"]))
+        Ts, style = [r["T"] for r in rows], ("s--" if ser["eta"] == 1 else "o-")
+        ax.loglog(Ts, [r["mean"] for r in rows], style, color=color, label=_label(ser["eta"], ser["nu"]))
         ax.fill_between(Ts, [r["min"] for r in rows], [r["max"] for r in rows], color=color, alpha=0.15)
-        if ser["nu"]:
-            ax.axhline(ser["nu"] ** 2, color=color, ls=":", lw=1)
-            ax.text(Ts[0], ser["nu"] ** 2 * 1.08, f"ν² = {ser['nu'] ** 2:.2g}", color=color, fontsize=8)
+        ax_last.loglog(Ts, [r["final"] for r in rows], style, color=color, label=_label(ser["eta"], ser["nu"]))
     main, eta = series[0]["rows"], series[0]["eta"]
     Ts = [r["T"] for r in main]
     ax.loglog(Ts, [main[-1]["mean"] * math.sqrt(main[-1]["T"] / T) for T in Ts], "k:", lw=1.2, label="∝ 1/√T")
@@ -138,9 +136,12 @@ def plot(series: list[dict], path: Path, lam: float, bound: float) -> None:
               label=f"2(J̄* - V(w⁰))/(η√T), η = {eta:g}")
     ax.set_xlabel("T (meta-iterations, each run with its own α)")
     ax.set_ylabel("(1/T) Σ_t ‖∇V(w^t)‖²")
-    ax.set_title(f"Theorem 1, exact oracle, tabular policy (λ = {lam:g}, B = 2 of 3 tasks; band: min-max "
-                 "over seeds)", fontsize=9)
-    ax.legend(fontsize=8)
+    ax.set_title(f"Theorem 1's average (λ = {lam:g}, B = 2 of 3 tasks; band: min-max over seeds)", fontsize=9)
+    ax.legend(fontsize=7)
+    ax_last.set_xlabel("T")
+    ax_last.set_ylabel("‖∇V(w^T)‖² at the last iterate")
+    ax_last.set_title("the last iterate: with ν > 0 the inner solves stop at k = 0 and w stalls", fontsize=9)
+    ax_last.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -153,6 +154,8 @@ def main(argv=None) -> dict:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="seeds of the exact-inner series")
     p.add_argument("--nu", type=float, nargs="*", default=[0.1, 0.15], help="inexact inner tolerances ν")
     p.add_argument("--nu-seeds", type=int, default=2, help="seeds of each ν > 0 series (the first ones)")
+    p.add_argument("--long-T", type=int, nargs="*", default=[30000],
+                   help="longer runs of the η series, first seed only (the ν floor shows there)")
     p.add_argument("--literal-T", type=int, nargs="*", default=[100, 1000, 3000],
                    help="T's of the η = 1 series (the literal α = 1/(2√T); first seed only); none to skip")
     p.add_argument("--lam", type=float, default=2.0)
@@ -164,14 +167,16 @@ def main(argv=None) -> dict:
     p.add_argument("--quick", action="store_true", help="T = 4, 8; 1 seed (a smoke test of the script)")
     args = p.parse_args(argv)
     if args.quick:
-        args.T, args.seeds, args.nu, args.nu_seeds, args.literal_T = [4, 8, 16], args.seeds[:1], [0.3], 1, [4]
+        args.T, args.seeds, args.nu, args.nu_seeds, args.literal_T = [4, 8], args.seeds[:1], [0.3], 1, [4]
+        args.long_T = [16]
         args.eta, args.probes, args.curvature_points = 2.0, 4, 1
     _single_thread()
     name = "theorem1" + ("_quick" if args.quick else "")
     cache = RUNS / name
     cache.mkdir(parents=True, exist_ok=True)
-    plan = [(args.eta, 0.0, args.seeds, args.T)]
-    plan += [(args.eta, nu, args.seeds[:args.nu_seeds], args.T) for nu in args.nu]
+    Ts_eta = args.T + args.long_T
+    plan = [(args.eta, 0.0, args.seeds, Ts_eta)]
+    plan += [(args.eta, nu, args.seeds[:args.nu_seeds], Ts_eta) for nu in args.nu]
     if args.literal_T:
         plan.append((1.0, 0.0, args.seeds[:1], args.literal_T))
 
@@ -179,8 +184,8 @@ def main(argv=None) -> dict:
     for eta, nu, seeds, Ts in plan:
         rows = []
         for T in Ts:
-            ys = []
-            for s in seeds:
+            ys, finals = [], []
+            for s in (seeds[:1] if T in args.long_T else seeds):
                 f = cache / f"T{T}_eta{eta:g}_nu{nu:g}_lam{args.lam:g}_seed{s}.json"
                 if f.exists() and not args.fresh:
                     r = json.loads(f.read_text())
@@ -192,8 +197,10 @@ def main(argv=None) -> dict:
                           f"({r['wall_s']:.0f} s)", flush=True)
                 runs.append(r)
                 ys.append(r["mean_grad_sq"])
+                finals.append(r["grad_sq_final"])
             m, sd = mean_std(ys)
-            rows.append({"T": T, "mean": m, "std": sd, "min": min(ys), "max": max(ys), "seeds": seeds})
+            rows.append({"T": T, "mean": m, "std": sd, "min": min(ys), "max": max(ys), "seeds": len(ys),
+                         "final": mean_std(finals)[0]})
         # the O(1/√T) regime starts once the runs are past MEMRL's initial climb: the slope of the last 3 T's
         slope = fit_slope([r["T"] for r in rows[-3:]], [r["mean"] for r in rows[-3:]]) if len(rows) >= 3 else None
         series.append({"eta": eta, "nu": nu, "rows": rows, "slope_last3": slope})
@@ -215,15 +222,20 @@ def main(argv=None) -> dict:
              "(1/T) Σ_t ‖∇V(w^t)‖², mean ± std over seeds:", "",
              "| series | seeds | " + " | ".join(f"T={T}" for T in Ts) + " | log-log slope, last 3 T |",
              "|" + "---|" * (len(Ts) + 3)]
+    final_lines = ["| series | " + " | ".join(f"T={T}" for T in Ts) + " |", "|" + "---|" * (len(Ts) + 1)]
     for ser in series:
         by_T = {r["T"]: r for r in ser["rows"]}
         cells = [f"{by_T[T]['mean']:.2e} ± {by_T[T]['std']:.1e}" if T in by_T else "" for T in Ts]
         slope = f"{ser['slope_last3']:.2f}" if ser["slope_last3"] is not None else "-"
-        lines.append(f"| {_label(ser['eta'], ser['nu'])} | {len(ser['rows'][0]['seeds'])} | "
-                     + " | ".join(cells) + f" | {slope} |")
+        seeds = "/".join(sorted({str(r["seeds"]) for r in ser["rows"]}, reverse=True))
+        lines.append(f"| {_label(ser['eta'], ser['nu'])} | {seeds} | " + " | ".join(cells) + f" | {slope} |")
+        final_lines.append(f"| {_label(ser['eta'], ser['nu'])} | "
+                           + " | ".join(f"{by_T[T]['final']:.2e}" if T in by_T else "" for T in Ts) + " |")
+    lines += ["", f"The last iterate, ‖∇V(w^T)‖² (mean over the same seeds; T = {', '.join(map(str, args.long_T))}: "
+              "first seed only):", "", *final_lines]
     lines += ["", f"Mean optimal return J̄* = {j_star:.2f} and V(w⁰) = {runs[0]['V'][0]:.2f}: the deterministic "
-              f"part of the bound, 2(J̄* - V(w⁰))/(η√T), is {bound / (args.eta * math.sqrt(args.T[-1])):.2e} at "
-              f"T = {args.T[-1]} for η = {args.eta:g}.",
+              f"part of the bound, 2(J̄* - V(w⁰))/(η√T), is {bound / (args.eta * math.sqrt(Ts_eta[-1])):.2e} at "
+              f"T = {Ts_eta[-1]} for η = {args.eta:g}.",
               "", f"Largest eigenvalue of ∇²J_i measured at the probed w^t and θ̂_i: {curv:.3f} "
               f"(λ = {args.lam:g}; the inner step uses L̂ = {args.smoothness:g}).",
               "", f"![{name}]({name}.png)"]
