@@ -10,10 +10,13 @@ inner solver on F̃_i(θ; w0), anchored at the starting point w0) from three sta
 
 * the meta-learned w (MEMRL's run),
 * a random initialisation of the same policy (one fresh draw per repeat),
-* the multi-task w (the multitask run's checkpoint).
+* the multi-task w (the multitask run's checkpoint),
+* with ``--baselines reptile fomaml [maml]`` (item 4): the w each of those meta-algorithms learns on the same
+  split, at the same number of sampled transitions as MEMRL (iterations scaled by the batches one iteration
+  draws, as in ``baselines.py``; their shared choices are ``baselines.py --setting tuned``'s).
 
 Every starting point gets the same adaptation, so the curves differ only in where adaptation starts.
-Writes ``experiments/results/generalisation.{json,md,png}``.
+Writes ``experiments/results/generalisation.{json,md,png}`` (the table: mean and 95% CI over seeds).
 """
 
 from __future__ import annotations
@@ -26,6 +29,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import RESULTS, ci95, compose, mean_std, run_dir, run_trainings, write_result  # noqa: E402
+from baselines import batches_per_iteration, overrides_for  # noqa: E402
+
+BASELINES = ("reptile", "fomaml", "maml")
 
 
 def _evaluate(run: Path, init: str, out: Path, name: str, max_steps: int, repeats: int, extra: list[str]) -> dict:
@@ -47,8 +53,10 @@ def main(argv=None) -> dict:
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--fresh", action="store_true")
     p.add_argument("--quick", action="store_true", help="1 seed, a few iterations (a smoke test of the script)")
+    p.add_argument("--baselines", nargs="*", default=[], choices=BASELINES,
+                   help="also meta-train these on the split (equal sampled transitions) and adapt from their w")
     p.add_argument("overrides", nargs="*", help="extra train.py overrides for the MEMRL runs")
-    args = p.parse_args(argv)
+    args = p.parse_intermixed_args(argv)
     seeds = args.seeds[:1] if args.quick else args.seeds
     T = 4 if args.quick else args.iterations
     repeats = 1 if args.quick else args.repeats
@@ -61,20 +69,36 @@ def main(argv=None) -> dict:
     cfg = compose(memrl)
     K = int(cfg.inner.steps)
     # the multitask baseline draws one batch per iteration where MEMRL draws K: K·T iterations sample as much
-    multitask = ["experiment=paper", "algo=multitask", "tasks=uniform", f"iterations={K * T}", "progress=false",
+    B = int(cfg.algo.meta_batch_size)
+    multitask = ["experiment=paper", "algo=multitask", "tasks=uniform", f"algo.meta_batch_size={B}",
+                 f"iterations={K * T}", "progress=false",
                  f"env.num_trajectories={cfg.env.num_trajectories}", f"policy.hidden={cfg.policy.hidden}",
                  f"algo.baseline={cfg.algo.baseline}", f"algo.alpha={cfg.algo.alpha}",
                  "algo.meta_optimizer={_target_:torch.optim.Adam,_partial_:true}" if cfg.algo.meta_optimizer
                  else "algo.meta_optimizer=null", f"eval_interval={max(1, K * T // 10)}",
                  f"checkpoint_interval={max(1, K * T // 10)}", *quick]
+    # item 4's baselines: the choices of `baselines.py --setting tuned` that apply to them, on the same split and
+    # B, with iterations scaled so that every method samples as many transitions as MEMRL's T iterations
+    baselines, iterations, batches = {}, {}, {}
+    if args.baselines:
+        c_memrl = batches_per_iteration(memrl)
+        for a in args.baselines:
+            base = [*overrides_for(a, "tuned"), "tasks=uniform", f"algo.meta_batch_size={B}", *quick]
+            batches[a] = batches_per_iteration(base)
+            iterations[a] = n = max(1, round(T * c_memrl / batches[a]))
+            baselines[a] = [*base, f"iterations={n}", "progress=false", f"eval_interval={max(1, n // 10)}",
+                            f"checkpoint_interval={max(1, n // 10)}"]
     jobs = {}
     for s in seeds:
         jobs[f"memrl_seed_{s}"] = [*memrl, f"seed={s}"]
         jobs[f"multitask_seed_{s}"] = [*multitask, f"seed={s}"]
+        for a, overrides in baselines.items():
+            jobs[f"{a}_seed_{s}"] = [*overrides, f"seed={s}"]
     run_trainings(name, jobs, workers=args.workers, fresh=args.fresh)
 
     max_steps = 3 * K
-    curves: dict[str, list[dict]] = {"meta-learned w (MEMRL)": [], "random init": [], "multitask w": []}
+    curves: dict[str, list[dict]] = {"meta-learned w (MEMRL)": [], "random init": [], "multitask w": [],
+                                     **{f"{a} w": [] for a in baselines}}
     for s in seeds:
         run = run_dir(name, f"memrl_seed_{s}")
         out = run / "eval"
@@ -83,6 +107,9 @@ def main(argv=None) -> dict:
         curves["random init"].append(_evaluate(run, "random", out, "held_out_random", max_steps, repeats, ev))
         curves["multitask w"].append(_evaluate(run, str(run_dir(name, f"multitask_seed_{s}")), out,
                                                "held_out_multitask", max_steps, repeats, ev))
+        for a in baselines:
+            curves[f"{a} w"].append(_evaluate(run, str(run_dir(name, f"{a}_seed_{s}")), out, f"held_out_{a}",
+                                              max_steps, repeats, ev))
 
     ks = list(range(max_steps + 1))
     agg = {}
@@ -97,7 +124,8 @@ def main(argv=None) -> dict:
             "min_over_goals_per_seed": [r["normalized_return_min_over_goals"] for r in runs],
         }
     goals = curves["meta-learned w (MEMRL)"][0]["goals"]
-    meta, rand, mt = (agg[k]["normalized_return_mean"] for k in curves)
+    meta, rand, mt = (agg[k]["normalized_return_mean"] for k in ("meta-learned w (MEMRL)", "random init",
+                                                                  "multitask w"))
     target = {
         "memrl_ge_0.8_at_K": meta[K] >= 0.8,
         "memrl_above_random_every_k_ge_1": all(meta[k] > rand[k] for k in ks[1:]),
@@ -113,13 +141,14 @@ def main(argv=None) -> dict:
     lines = [f"### Generalisation to {len(goals)} held-out goals (tasks=uniform, {len(seeds)} seeds, "
              f"{repeats} adaptations per goal)", "",
              f"MEMRL: experiment={args.experiment}, T={T} meta-iterations on the 97 training cells; multitask: "
-             f"{K * T} iterations (the same number of sampled transitions). Each starting point is adapted by "
+             f"{K * T} iterations" + "".join(f"; {a}: {iterations[a]} iterations" for a in baselines)
+             + f" (the same number of sampled transitions). Each starting point is adapted by "
              f"MEMRL's inner solver (K={K} in training). Exact normalized return, mean over held-out goals, "
-             "mean ± std over seeds:", "",
+             "mean [95% CI over seeds, Student t, clipped to [0, 1]]:", "",
              "| starting point | " + " | ".join(f"k={k}" for k in show) + " |", "|" + "---|" * (len(show) + 1)]
     for label, a in agg.items():
-        lines.append(f"| {label} | " + " | ".join(f"{a['normalized_return_mean'][k]:.3f} ± {a['std_over_seeds'][k]:.3f}"
-                                                  for k in show) + " |")
+        lines.append(f"| {label} | " + " | ".join(f"{a['normalized_return_mean'][k]:.3f} [{a['ci95'][0][k]:.3f}, "
+                                                  f"{a['ci95'][1][k]:.3f}]" for k in show) + " |")
     def above_from(ref: list[float]) -> int | None:
         """The first k from which MEMRL's curve stays above ``ref`` (None if it ends below)."""
         ks_below = [k for k in ks if meta[k] <= ref[k]]
@@ -129,9 +158,13 @@ def main(argv=None) -> dict:
     from_random, from_multitask = above_from(rand), above_from(mt)
     target["memrl_above_random_from_k"] = from_random
     target["memrl_above_multitask_from_k"] = from_multitask
+    for a in baselines:
+        target[f"memrl_above_{a}_from_k"] = above_from(agg[f"{a} w"]["normalized_return_mean"])
     lines += ["", f"MEMRL's curve is above the random initialisation's for every k ≥ {from_random} and above the "
-              f"multitask w's for every k ≥ {from_multitask}; held-out goals whose adaptation from the meta-learned "
-              f"w ends lowest at k = K: " + ", ".join(
+              f"multitask w's for every k ≥ {from_multitask}" + "".join(
+                  f", above the {a} w's for every k ≥ {target[f'memrl_above_{a}_from_k']}" for a in baselines)
+              + "; held-out goals whose adaptation from the meta-learned "
+              "w ends lowest at k = K: " + ", ".join(
                   f"{tuple(g)} {v:.2f}" for g, v in sorted(
                       zip(goals, [sum(r["normalized_return_per_goal"][i][K] for r in curves["meta-learned w (MEMRL)"])
                                   / len(seeds) for i in range(len(goals))]), key=lambda x: x[1])[:3]) + ".",
@@ -145,7 +178,8 @@ def main(argv=None) -> dict:
               "", f"![{name}]({name}.png)"]
     data = {"seeds": seeds, "iterations_memrl": T, "iterations_multitask": K * T, "K": K, "goals": goals,
             "repeats": repeats, "curves": agg, "targets": target, "memrl_overrides": memrl,
-            "multitask_overrides": multitask}
+            "multitask_overrides": multitask, "baseline_overrides": baselines,
+            "iterations_baselines": iterations, "batches_per_iteration_baselines": batches}
     write_result(name, data, "\n".join(lines))
     return data
 

@@ -78,11 +78,15 @@ def test_seeds_script_quick(tmp_path):
 @pytest.mark.slow
 def test_generalisation_and_baselines_scripts_quick(tmp_path):
     env = {"MEMRL_RESULTS_DIR": str(tmp_path / "res"), "MEMRL_RUNS_DIR": str(tmp_path / "runs"), "PATH": ""}
-    subprocess.run([sys.executable, "experiments/generalisation.py", "--quick"], cwd=ROOT, check=True,
-                   capture_output=True, timeout=900, env=env)
+    subprocess.run([sys.executable, "experiments/generalisation.py", "--quick", "--baselines", "reptile", "fomaml"],
+                   cwd=ROOT, check=True, capture_output=True, timeout=900, env=env)
     gen = json.loads((tmp_path / "res" / "generalisation_quick.json").read_text())
-    assert set(gen["curves"]) == {"meta-learned w (MEMRL)", "random init", "multitask w"}
+    assert set(gen["curves"]) == {"meta-learned w (MEMRL)", "random init", "multitask w", "reptile w", "fomaml w"}
     assert all(len(c["normalized_return_mean"]) == 3 * gen["K"] + 1 for c in gen["curves"].values())
+    # equal sampled transitions: Reptile draws K batches per iteration as MEMRL does, FO-MAML K + 1
+    T, K = gen["iterations_memrl"], gen["K"]
+    assert gen["batches_per_iteration_baselines"] == {"reptile": K, "fomaml": K + 1}
+    assert gen["iterations_baselines"] == {"reptile": T, "fomaml": round(T * K / (K + 1))}
     subprocess.run([sys.executable, "experiments/baselines.py", "--quick", "--algos", "memrl", "reptile",
                     "multitask"], cwd=ROOT, check=True, capture_output=True, timeout=900, env=env)
     base = json.loads((tmp_path / "res" / "baselines_paper_quick.json").read_text())
