@@ -98,7 +98,8 @@ def main(argv=None) -> dict:
 
     max_steps = 3 * K
     curves: dict[str, list[dict]] = {"meta-learned w (MEMRL)": [], "random init": [], "multitask w": [],
-                                     **{f"{a} w": [] for a in baselines}}
+                                     **{f"{a} w": [] for a in baselines},
+                                     **{f"{a} w, {a}'s own adaptation": [] for a in baselines}}
     for s in seeds:
         run = run_dir(name, f"memrl_seed_{s}")
         out = run / "eval"
@@ -110,6 +111,11 @@ def main(argv=None) -> dict:
         for a in baselines:
             curves[f"{a} w"].append(_evaluate(run, str(run_dir(name, f"{a}_seed_{s}")), out, f"held_out_{a}",
                                               max_steps, repeats, ev))
+            # the baseline's w adapted the baseline's own way (its inner solver, no proximal term or entropy
+            # bonus): not the fixed protocol above, but what the baseline itself would deliver on these goals
+            own = run_dir(name, f"{a}_seed_{s}")
+            curves[f"{a} w, {a}'s own adaptation"].append(_evaluate(own, "run", own / "eval", "held_out_own",
+                                                                    max_steps, repeats, ev))
 
     ks = list(range(max_steps + 1))
     agg = {}
@@ -173,6 +179,10 @@ def main(argv=None) -> dict:
               "float32 its softmax is saturated on most cells, every sampled trajectory is the same, and the "
               "leave-one-out estimate and the entropy bonus's gradient are zero, so adaptation cannot leave it "
               "(a flat curve).",
+              *(["", "Rows \"<algo> w\" adapt each baseline's w with MEMRL's inner solver (the fixed protocol of "
+                 "this table); rows \"<algo> w, <algo>'s own adaptation\" adapt it with that algorithm's own inner "
+                 "steps (plain policy-gradient steps with the same Adam solver, K and β, without the proximal term "
+                 "and the entropy bonus), i.e. what that baseline delivers on its own terms."] if baselines else []),
               "", "Targets of issue 5: " + ", ".join(f"{k}: {'met' if v else 'MISSED'}" for k, v in target.items()
                                                     if isinstance(v, bool)),
               "", f"![{name}]({name}.png)"]

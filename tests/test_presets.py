@@ -81,7 +81,8 @@ def test_generalisation_and_baselines_scripts_quick(tmp_path):
     subprocess.run([sys.executable, "experiments/generalisation.py", "--quick", "--baselines", "reptile", "fomaml"],
                    cwd=ROOT, check=True, capture_output=True, timeout=900, env=env)
     gen = json.loads((tmp_path / "res" / "generalisation_quick.json").read_text())
-    assert set(gen["curves"]) == {"meta-learned w (MEMRL)", "random init", "multitask w", "reptile w", "fomaml w"}
+    assert set(gen["curves"]) == {"meta-learned w (MEMRL)", "random init", "multitask w", "reptile w", "fomaml w",
+                                  "reptile w, reptile's own adaptation", "fomaml w, fomaml's own adaptation"}
     assert all(len(c["normalized_return_mean"]) == 3 * gen["K"] + 1 for c in gen["curves"].values())
     # equal sampled transitions: Reptile draws K batches per iteration as MEMRL does, FO-MAML K + 1
     T, K = gen["iterations_memrl"], gen["K"]
