@@ -13,6 +13,12 @@ from memrl_trl.trainer import build
 from tests.helpers import CONF, ROOT, TINY, compose_cfg
 
 
+def run_script(tmp_path, *args, timeout=900) -> None:
+    """Run an experiment script with its results and runs under tmp_path (the committed results stay as they are)."""
+    env = {"MEMRL_RESULTS_DIR": str(tmp_path / "res"), "MEMRL_RUNS_DIR": str(tmp_path / "runs"), "PATH": ""}
+    subprocess.run([sys.executable, *args], cwd=ROOT, check=True, capture_output=True, timeout=timeout, env=env)
+
+
 def test_tuned_preset_composes_builds_and_keeps_the_papers_algorithm():
     cfg = compose_cfg(["experiment=tuned"])
     # the same algorithm: MEMRL with the paper's λ and B, step 8's aggregation (a meta-optimizer on λ(θ̃ - w))
@@ -56,19 +62,15 @@ def test_sweep_runs_under_train_py_and_the_report_tabulates_it(tmp_path):
                     "algo.entropy_coeff=0,0.1", "policy.hidden=8", "inner.steps=2", "seed=0",
                     f"hydra.sweep.dir={sweep}"], cwd=ROOT, check=True, capture_output=True, timeout=300)
     assert len(list(sweep.glob("*/summary.json"))) == 2
-    env = {"MEMRL_RESULTS_DIR": str(tmp_path / "res"), "PATH": ""}
-    subprocess.run([sys.executable, "experiments/sweep_report.py", str(sweep), "--name", "s"], cwd=ROOT,
-                   check=True, capture_output=True, timeout=120, env=env)
+    run_script(tmp_path, "experiments/sweep_report.py", str(sweep), "--name", "s", timeout=120)
     rows = json.loads((tmp_path / "res" / "s.json").read_text())["rows"]
     assert sorted(r["config"][0] for r in rows) == ["algo.entropy_coeff=0", "algo.entropy_coeff=0.1"]
 
 
 @pytest.mark.slow
 def test_seeds_script_quick(tmp_path):
-    env = {"MEMRL_RESULTS_DIR": str(tmp_path / "res"), "MEMRL_RUNS_DIR": str(tmp_path / "runs"), "PATH": ""}
-    subprocess.run([sys.executable, "experiments/seeds.py", "--experiment", "paper", "--quick",
-                    "env.num_trajectories=3", "policy.hidden=8"], cwd=ROOT, check=True, capture_output=True,
-                   timeout=600, env=env)
+    run_script(tmp_path, "experiments/seeds.py", "--experiment", "paper", "--quick", "env.num_trajectories=3",
+               "policy.hidden=8", timeout=600)
     data = json.loads((tmp_path / "res" / "paper_seeds_quick.json").read_text())
     assert data["seeds"] == [0, 1] and data["iterations"] == 10
     assert set(data["targets"]) >= {"adapted_mean_per_task_ge_0.9", "no_seed_below_0.8"}
@@ -77,9 +79,7 @@ def test_seeds_script_quick(tmp_path):
 
 @pytest.mark.slow
 def test_generalisation_and_baselines_scripts_quick(tmp_path):
-    env = {"MEMRL_RESULTS_DIR": str(tmp_path / "res"), "MEMRL_RUNS_DIR": str(tmp_path / "runs"), "PATH": ""}
-    subprocess.run([sys.executable, "experiments/generalisation.py", "--quick", "--baselines", "reptile", "fomaml"],
-                   cwd=ROOT, check=True, capture_output=True, timeout=900, env=env)
+    run_script(tmp_path, "experiments/generalisation.py", "--quick", "--baselines", "reptile", "fomaml")
     gen = json.loads((tmp_path / "res" / "generalisation_quick.json").read_text())
     assert set(gen["curves"]) == {"meta-learned w (MEMRL)", "random init", "multitask w", "reptile w", "fomaml w",
                                   "reptile w, reptile's own adaptation", "fomaml w, fomaml's own adaptation"}
@@ -88,8 +88,7 @@ def test_generalisation_and_baselines_scripts_quick(tmp_path):
     T, K = gen["iterations_memrl"], gen["K"]
     assert gen["batches_per_iteration_baselines"] == {"reptile": K, "fomaml": K + 1}
     assert gen["iterations_baselines"] == {"reptile": T, "fomaml": round(T * K / (K + 1))}
-    subprocess.run([sys.executable, "experiments/baselines.py", "--quick", "--algos", "memrl", "reptile",
-                    "multitask"], cwd=ROOT, check=True, capture_output=True, timeout=900, env=env)
+    run_script(tmp_path, "experiments/baselines.py", "--quick", "--algos", "memrl", "reptile", "multitask")
     base = json.loads((tmp_path / "res" / "baselines_paper_quick.json").read_text())
     t = base["table"]
     # equal budgets: multitask draws 1 batch per iteration where MEMRL and Reptile draw K = 8
@@ -100,9 +99,7 @@ def test_generalisation_and_baselines_scripts_quick(tmp_path):
 
 @pytest.mark.slow
 def test_theorem1_script_quick(tmp_path):
-    env = {"MEMRL_RESULTS_DIR": str(tmp_path / "res"), "MEMRL_RUNS_DIR": str(tmp_path / "runs"), "PATH": ""}
-    subprocess.run([sys.executable, "experiments/theorem1.py", "--quick"], cwd=ROOT, check=True,
-                   capture_output=True, timeout=600, env=env)
+    run_script(tmp_path, "experiments/theorem1.py", "--quick", timeout=600)
     data = json.loads((tmp_path / "res" / "theorem1_quick.json").read_text())
     exact, inexact, literal = data["series"]
     assert (exact["eta"], exact["nu"], inexact["nu"], literal["eta"]) == (2.0, 0.0, 0.3, 1.0)
