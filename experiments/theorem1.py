@@ -140,7 +140,7 @@ def plot(series: list[dict], path: Path, lam: float, bound: float) -> None:
     ax.legend(fontsize=7)
     ax_last.set_xlabel("T")
     ax_last.set_ylabel("‖∇V(w^T)‖² at the last iterate")
-    ax_last.set_title("the last iterate: with ν > 0 the inner solves stop at k = 0 and w stalls", fontsize=9)
+    ax_last.set_title("the last iterate (a run with ν > 0 stalls once every inner solve stops at k = 0)", fontsize=9)
     ax_last.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
