@@ -29,7 +29,7 @@ test-fast: $(STAMP)
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
 lint: $(STAMP)
-	$(PY) -m ruff check memrl_trl tests benchmarks train.py
+	$(PY) -m ruff check memrl_trl tests benchmarks experiments train.py
 
 clean:
 	rm -rf outputs multirun .pytest_cache
