@@ -185,9 +185,10 @@ def main(argv=None) -> dict:
                  "and the entropy bonus), i.e. what that baseline delivers on its own terms."] if baselines else []),
               "", "Targets of issue 5: " + ", ".join(f"{k}: {'met' if v else 'MISSED'}" for k, v in target.items()
                                                     if isinstance(v, bool)),
-              *(["", "Why the meta-learned w starts below the random init at k = 1 (Adam's first inner step is a sign "
-                 "step, which moves an unsaturated random network further), and the training-side changes tried: "
-                 "`generalisation_exploration.md`."] if from_random not in (0, 1) else []),
+              *(["", "Why the meta-learned w starts below the random init at k = 1 (from its unsaturated, near-uniform "
+                 "start a random network gains more from one inner step, with any of the inner solvers tried), and "
+                 "the training-side and inner-solver changes tried: `generalisation_exploration.md`."]
+                if from_random not in (0, 1) else []),
               "", f"![{name}]({name}.png)"]
     data = {"seeds": seeds, "iterations_memrl": T, "iterations_multitask": K * T, "K": K, "goals": goals,
             "repeats": repeats, "curves": agg, "targets": target, "memrl_overrides": memrl,
