@@ -17,3 +17,23 @@ TINY = [
 def compose_cfg(overrides=()):
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         return compose(config_name="config", overrides=list(overrides))
+
+
+class RecordingSampler:
+    """A sampler that keeps every batch it hands out and the parameters it drew it from, to replay them."""
+
+    def __init__(self, sampler):
+        self.sampler, self.batches, self.params = sampler, [], []
+
+    @property
+    def num_tasks(self):
+        return self.sampler.num_tasks
+
+    def set_tasks(self, goals):
+        self.sampler.set_tasks(goals)
+
+    def sample(self, params=None):
+        batch = self.sampler.sample(params)
+        self.batches.append(batch.clone())
+        self.params.append(None if params is None else params.detach().clone())
+        return batch

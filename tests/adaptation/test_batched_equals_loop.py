@@ -16,26 +16,7 @@ from memrl_trl.adaptation import ProximalAscent, TrajectorySampler
 from memrl_trl.envs import GridNavigationEnv
 from memrl_trl.meta import MEMRL
 from memrl_trl.modules import make_policy
-
-
-class _Recorder:
-    """A sampler that keeps every batch it hands out and the parameters it drew it from."""
-
-    def __init__(self, sampler):
-        self.sampler, self.batches, self.params = sampler, [], []
-
-    @property
-    def num_tasks(self):
-        return self.sampler.num_tasks
-
-    def set_tasks(self, goals):
-        self.sampler.set_tasks(goals)
-
-    def sample(self, params=None):
-        batch = self.sampler.sample(params)
-        self.batches.append(batch.clone())
-        self.params.append(None if params is None else params.detach().clone())
-        return batch
+from tests.helpers import RecordingSampler
 
 
 class _Replay:
@@ -81,7 +62,7 @@ def test_batched_adaptation_equals_per_task_loop(paper_goals, backend, solver):
     inner = ProximalAscent(**SOLVERS[solver])
     algo, actor = _algo(inner)
     env = GridNavigationEnv(num_tasks=3, num_trajectories=6, horizon=8, goals=paper_goals, start="uniform", seed=0)
-    rec = _Recorder(TrajectorySampler(env, actor, backend=backend))
+    rec = RecordingSampler(TrajectorySampler(env, actor, backend=backend))
     batched = algo.adapt(rec)
     assert len(rec.batches) == inner.steps
 
@@ -107,7 +88,7 @@ def test_batched_policy_is_each_tasks_own_policy(paper_goals):
     """Row i of a batch sampled with stacked θ was drawn from π(·; θ_i): its stored logits are θ_i's."""
     algo, actor = _algo(ProximalAscent(steps=3, beta=0.05))
     env = GridNavigationEnv(num_tasks=3, num_trajectories=5, horizon=6, goals=paper_goals, start="uniform", seed=1)
-    rec = _Recorder(TrajectorySampler(env, actor))
+    rec = RecordingSampler(TrajectorySampler(env, actor))
     algo.adapt(rec)
     for batch, theta in zip(rec.batches, rec.params):
         for i in range(3):
@@ -129,7 +110,7 @@ def test_per_task_stop_rule_matches_the_loop(paper_goals):
     algo, actor = _algo(ProximalAscent(steps=K, beta=0.05, nu=nu))
     env = GridNavigationEnv(num_tasks=3, num_trajectories=6, horizon=8, goals=paper_goals, start="uniform", seed=2)
     torch.manual_seed(1)
-    rec = _Recorder(TrajectorySampler(env, actor))
+    rec = RecordingSampler(TrajectorySampler(env, actor))
     batched = algo.adapt(rec)
     assert len(set(batched.steps.tolist())) > 1, "the test needs tasks that stop at different steps"
     for i in range(3):

@@ -11,7 +11,7 @@ from memrl_trl.adaptation import ProximalAscent, TrajectorySampler
 from memrl_trl.envs import ACTIONS, GridNavigationEnv
 from memrl_trl.meta import MEMRL
 from memrl_trl.modules import make_policy
-from tests.helpers import ROOT
+from tests.helpers import ROOT, RecordingSampler
 
 HYPER = dict(beta=0.05, lam=2.0, alpha=0.1, gamma=0.99)
 
@@ -45,23 +45,12 @@ def test_pure_torch_loop_reaches_the_projects_w(paper_goals):
     assert not torch.allclose(theta_loop[key][0], theta_loop[key][1])      # the tasks did adapt apart
 
 
-class _Recorder:
-    def __init__(self, sampler):
-        self.sampler, self.batches = sampler, []
-        self.num_tasks = sampler.num_tasks
-
-    def sample(self, params=None):
-        batch = self.sampler.sample(params)
-        self.batches.append(batch.clone())
-        return batch
-
-
 def test_per_task_gym_loop_is_the_projects_algorithm(paper_goals):
     """Fed the project's sampled batches, the per-task loop ends at the project's θ̃_i and w."""
     D, H, K = 4, 5, 3
     actor, algo, sampler = _project(paper_goals, D, H, K, backend="collector")
     loop = PerTaskGymLoop(make_policy(hidden=8, seed=0), paper_goals, D=D, H=H, K=K, **HYPER)
-    rec = _Recorder(sampler)
+    rec = RecordingSampler(sampler)
     step = algo.step(rec)
     calls = {i: 0 for i in range(3)}
 

@@ -10,6 +10,7 @@ from memrl_trl.exact import ExactOracle, TabularGrid
 from memrl_trl.meta import FOMAML, MultiTask, Reptile
 from memrl_trl.modules import make_policy, stack_params
 from memrl_trl.objectives import PolicyGradientLoss
+from tests.helpers import RecordingSampler
 
 GOALS = torch.tensor([[3.0, 2.0], [-2.0, -3.0]])
 
@@ -21,29 +22,13 @@ def _oracle():
     return actor, oracle
 
 
-class _Recorder:
-    """A sampler that keeps every batch it hands out, to replay the estimator by hand."""
 
-    def __init__(self, sampler):
-        self.sampler, self.batches = sampler, []
-
-    @property
-    def num_tasks(self):
-        return self.sampler.num_tasks
-
-    def set_tasks(self, goals):
-        self.sampler.set_tasks(goals)
-
-    def sample(self, params=None):
-        batch = self.sampler.sample(params)
-        self.batches.append(batch.clone())
-        return batch
 
 
 def _sampled():
     env = GridNavigationEnv(num_tasks=2, num_trajectories=4, horizon=6, seed=0)
     actor = make_policy(hidden=8, seed=0)
-    sampler = _Recorder(TrajectorySampler(env, actor))
+    sampler = RecordingSampler(TrajectorySampler(env, actor))
     sampler.set_tasks(GOALS)
     return actor, sampler
 
