@@ -37,3 +37,15 @@ class RecordingSampler:
         self.batches.append(batch.clone())
         self.params.append(None if params is None else params.detach().clone())
         return batch
+
+
+def run_quick_benchmark(name: str, out) -> tuple[str, dict]:
+    """Run ``benchmarks/<name>.py --quick --out OUT``; return its stdout (the table) and its JSON report."""
+    import json
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, f"benchmarks/{name}.py", "--quick", "--out", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc.stdout, json.loads((out / f"{name}.json").read_text())

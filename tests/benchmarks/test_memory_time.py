@@ -1,18 +1,11 @@
-import json
-import subprocess
-import sys
-
-from tests.helpers import ROOT
+from tests.helpers import run_quick_benchmark
 
 ALGOS = {"memrl", "maml", "fomaml", "reptile", "multitask"}
 
 
 def test_quick_memory_time_benchmark_writes_json_and_png(tmp_path):
-    proc = subprocess.run([sys.executable, "benchmarks/memory_time.py", "--quick", "--out", str(tmp_path)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "| width | K |" in proc.stdout
-    report = json.loads((tmp_path / "memory_time.json").read_text())
+    stdout, report = run_quick_benchmark("memory_time", tmp_path)
+    assert "| width | K |" in stdout
     assert {"machine", "setting", "command", "results", "targets"} <= set(report)
     results = report["results"]
     assert {(r["algo"], r["width"], r["K"]) for r in results} == {

@@ -1,9 +1,5 @@
 """The throughput benchmark compares like with like: both reference loops run the project's algorithm."""
 
-import json
-import subprocess
-import sys
-
 import torch
 
 from benchmarks.loops import PerTaskGymLoop, PureTorchMEMRL, as_tensordict, policy_params
@@ -11,7 +7,7 @@ from memrl_trl.adaptation import ProximalAscent, TrajectorySampler
 from memrl_trl.envs import ACTIONS, GridNavigationEnv
 from memrl_trl.meta import MEMRL
 from memrl_trl.modules import make_policy
-from tests.helpers import ROOT, RecordingSampler
+from tests.helpers import RecordingSampler, run_quick_benchmark
 
 HYPER = dict(beta=0.05, lam=2.0, alpha=0.1, gamma=0.99)
 
@@ -84,11 +80,8 @@ def test_gym_loop_rollouts_follow_the_grid_dynamics(paper_goals):
 
 
 def test_quick_throughput_benchmark_writes_json_png_and_markdown(tmp_path):
-    proc = subprocess.run([sys.executable, "benchmarks/throughput.py", "--quick", "--out", str(tmp_path)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "| size | B | D | implementation |" in proc.stdout
-    report = json.loads((tmp_path / "throughput.json").read_text())
+    stdout, report = run_quick_benchmark("throughput", tmp_path)
+    assert "| size | B | D | implementation |" in stdout
     assert {"machine", "setting", "command", "sizes", "curve", "targets"} <= set(report) and report["quick"]
     impls = {"torchrl/collector", "torchrl/direct", "torchrl/collector+torch-categorical", "pure-torch",
              "gym-per-task"}
