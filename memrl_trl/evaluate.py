@@ -46,7 +46,7 @@ from memrl_trl.envs.grid_navigation import ACTIONS
 from memrl_trl.exact.oracle import ExactOracle, is_exact
 from memrl_trl.exact.tabular import TabularGrid
 
-__all__ = ["adaptation_curve", "evaluate_run", "load_run", "main", "parse_overrides"]
+__all__ = ["adaptation_curve", "evaluate_run", "load_run", "load_w", "main", "parse_overrides", "random_init"]
 
 log = logging.getLogger(__name__)
 
@@ -176,7 +176,8 @@ def load_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> tuple[Dic
     return cfg, state
 
 
-def _load_w(algo, w: TensorDictBase) -> None:
+def load_w(algo, w: TensorDictBase) -> None:
+    """Put the parameters ``w`` (a run's checkpoint, a random init) into ``algo``'s meta-parameters, in place."""
     mine = algo.w.data
     shapes = {k: tuple(v.shape) for k, v in mine.items(True, True)}
     theirs = {k: tuple(v.shape) for k, v in w.items(True, True)}
@@ -184,6 +185,13 @@ def _load_w(algo, w: TensorDictBase) -> None:
         raise ValueError("the starting point's parameters do not fit this run's policy (different keys or "
                          "shapes, e.g. another policy.hidden); evaluate a run with the same policy config.")
     mine.update_(w)
+
+
+def random_init(cfg: DictConfig, env, seed: int) -> TensorDictBase:
+    """A fresh initialisation of the run's policy (``eval.init=random``), drawn from ``seed``."""
+    fresh = instantiate(cfg.policy, num_actions=len(ACTIONS), obs_scale=float(env.size), seed=seed,
+                        device=str(env.device))
+    return TensorDict.from_module(fresh).data
 
 
 def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
@@ -222,12 +230,7 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
     try:
         for r in range(opts["repeats"]):
             torch.manual_seed(seed + 1000 * r)
-            if w0 is None:
-                fresh = instantiate(cfg.policy, num_actions=len(ACTIONS), obs_scale=float(env.size),
-                                    seed=seed + 1 + r, device=str(env.device))
-                _load_w(algo, TensorDict.from_module(fresh).data)
-            else:
-                _load_w(algo, w0)
+            load_w(algo, random_init(cfg, env, seed + 1 + r) if w0 is None else w0)
             curves.append(adaptation_curve(algo, source, tabular, goals, max_steps))
     finally:
         source.close()
