@@ -45,13 +45,6 @@ def main(argv: list[str]) -> dict:
     beta = float(cfg.inner.beta)
     N = len(goals)
 
-    def occupancy(probs: torch.Tensor) -> torch.Tensor:
-        d, occ = tab.start_dist.clone(), torch.zeros(tab.num_states)
-        for h in range(tab.horizon):
-            occ += tab.discounts[h] * d
-            d = torch.zeros_like(d).index_add_(0, tab.next_state.reshape(-1), (d[:, None] * probs).reshape(-1))
-        return occ / occ.sum()
-
     def sign_step(w, grads, sign=1.0):
         theta = w.expand(N).clone()
         for p, g in zip(theta.values(True, True), grads):
@@ -63,7 +56,8 @@ def main(argv: list[str]) -> dict:
         w = algo.w.data
         probs = tab.policy_probs(policy, w)
         ent = -(probs * probs.clamp_min(1e-30).log()).sum(-1)
-        occ = occupancy(probs)
+        occ = tab.occupancy(probs)
+        occ = occ / occ.sum()
         lin = [m for m in policy.modules() if isinstance(m, torch.nn.Linear)]
         sat, h = [], tab.states / float(env.size)
         with w.to_module(policy), torch.no_grad():

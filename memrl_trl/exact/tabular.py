@@ -92,6 +92,17 @@ class TabularGrid:
         with params.to_module(actor, preserve_module_state=False):
             return actor.get_dist(td).probs.to(self.states.device)
 
+    def _state_distributions(self, probs: torch.Tensor, batch: torch.Size, time_dependent: bool):
+        """Yield (h, d_h ``[*batch, S]``, d_h(s)π_h(a|s) ``[*batch, S, A]``) for h < H: the state distribution of
+        step h and the joint of (s_h, a_h), propagated as d_{h+1}(s') = Σ_{s,a} d_h(s) π(a|s) 1[s' = f(s, a)]."""
+        d = self.start_dist.expand(*batch, self.num_states)
+        flat_next = self.next_state.reshape(-1)
+        for h in range(self.horizon):
+            pi = probs[..., h, :, :] if time_dependent else probs
+            joint = d.unsqueeze(-1) * pi
+            yield h, d, joint
+            d = torch.zeros_like(d).index_add_(-1, flat_next, joint.reshape(*batch, -1))
+
     def expected_return(self, probs: torch.Tensor, goals: torch.Tensor,
                         time_dependent: bool = False) -> torch.Tensor:
         """Exact J_i = E[Σ_{h<H} γ^h r_i(s_h, a_h)], differentiable in ``probs``: shape ``[*T]``.
@@ -102,15 +113,20 @@ class TabularGrid:
         """
         rew = self.rewards(goals)
         batch = torch.broadcast_shapes(probs.shape[:-3] if time_dependent else probs.shape[:-2], rew.shape[:-2])
-        d = self.start_dist.expand(*batch, self.num_states)
-        flat_next = self.next_state.reshape(-1)
         J = torch.zeros(batch)
-        for h in range(self.horizon):
-            pi = probs[..., h, :, :] if time_dependent else probs
-            joint = d.unsqueeze(-1) * pi                                   # [*T, S, A] = d_h(s) π(a|s)
+        for h, _, joint in self._state_distributions(probs, batch, time_dependent):
             J = J + self.discounts[h] * (joint * rew).sum((-2, -1))
-            d = torch.zeros_like(d).index_add_(-1, flat_next, joint.reshape(*batch, -1))  # d_{h+1}
         return J
+
+    def occupancy(self, probs: torch.Tensor) -> torch.Tensor:
+        """Discounted state occupancy Σ_{h<H} γ^h d_h(s) of a stationary policy ``probs`` ``[*T, S, A]``: ``[*T, S]``.
+
+        Σ_s occupancy(s) Σ_a π(a|s) r(s, a) is J; divide by its sum for a distribution over states.
+        """
+        occ = torch.zeros(*probs.shape[:-2], self.num_states)
+        for h, d, _ in self._state_distributions(probs, probs.shape[:-2], False):
+            occ = occ + self.discounts[h] * d
+        return occ
 
     def value_iteration(self, goals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Finite-horizon value iteration V_h(s) = max_a r(s,a) + γ V_{h+1}(f(s,a)), V_H = 0.

@@ -2,7 +2,7 @@ import pytest
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from memrl_trl.envs import GridNavigationEnv
+from memrl_trl.envs import ACTIONS, GridNavigationEnv
 from memrl_trl.exact import TabularGrid
 from memrl_trl.modules import make_policy
 from memrl_trl.objectives import sampled_return
@@ -79,3 +79,24 @@ def test_greedy_path_follows_the_argmax():
     probs[:, 3] = 1.0                                                     # always right
     path = grid.greedy_path(probs)
     assert path.tolist() == [[0, 0], [1, 0], [2, 0], [3, 0], [4, 0]]
+
+
+@pytest.mark.parametrize("start", ["uniform", (0, 0)])
+def test_occupancy_weights_the_rewards_into_the_return(paper_goals, start):
+    grid = TabularGrid(size=5, horizon=7, gamma=0.9, start=start)
+    probs = torch.softmax(torch.randn(3, grid.num_states, 5, generator=torch.Generator().manual_seed(0)), -1)
+    occ = grid.occupancy(probs)                                                  # [3, S]
+    assert occ.shape == (3, grid.num_states) and bool((occ >= 0).all())
+    torch.testing.assert_close(occ.sum(-1), grid.discounts.sum().expand(3))     # Σ_s Σ_h γ^h d_h(s)
+    J = (occ.unsqueeze(-1) * probs * grid.rewards(paper_goals)).sum((-2, -1))
+    torch.testing.assert_close(J, grid.expected_return(probs, paper_goals))
+
+
+def test_occupancy_of_two_steps_by_hand():
+    grid = TabularGrid(size=5, horizon=2, gamma=0.5, start=(0, 0))
+    probs = torch.softmax(torch.randn(grid.num_states, 5, generator=torch.Generator().manual_seed(1)), -1)
+    centre = grid.index(torch.tensor([0.0, 0.0]))
+    expected = grid.start_dist.clone()                       # d_0: the centre
+    for a, move in enumerate(ACTIONS):                       # γ d_1: π(a|centre) on f(centre, a)
+        expected[grid.index(move)] += 0.5 * probs[centre, a]
+    torch.testing.assert_close(grid.occupancy(probs), expected)
