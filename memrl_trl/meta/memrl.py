@@ -70,16 +70,13 @@ class MEMRL(MetaAlgorithm):
     def adapt(self, sampler, steps: int | None = None) -> AdaptationResult:
         """Step 6 for every task set in ``sampler``: θ̃_i ≈ argmax F̃_i(·; w), all tasks at once."""
         w = self.w.data.expand(sampler.num_tasks)
-
-        def objective(theta: TensorDictBase) -> TensorDictBase:
-            if is_exact(sampler):   # exact=true: the exact J_i in place of the sampled estimator (eq. 8-9)
-                if self.loss.entropy_coeff:
-                    raise ValueError("algo.entropy_coeff is a bonus on sampled states and has no exact "
-                                     "counterpart here; set algo.entropy_coeff=0 with exact=true.")
-                return sampler.proximal_objective(theta, w, self.lam)
-            return self.loss(sampler.sample(theta), params=theta, anchor=w)
-
-        return self.inner.solve(w, objective, steps=steps)
+        if is_exact(sampler):   # exact=true: the exact J_i in place of the sampled estimator (eq. 8-9)
+            if self.loss.entropy_coeff:
+                raise ValueError("algo.entropy_coeff is a bonus on sampled states and has no exact "
+                                 "counterpart here; set algo.entropy_coeff=0 with exact=true.")
+            return self.inner.solve(w, lambda theta: sampler.proximal_objective(theta, w, self.lam), steps=steps)
+        return self.inner.solve(w, lambda theta: self.loss(sampler.sample(theta), params=theta, anchor=w),
+                                steps=steps)
 
     @torch.no_grad()
     def meta_update(self, theta_tilde: TensorDictBase) -> TensorDictBase:
