@@ -91,7 +91,7 @@ def run_one(T: int, nu: float, lam: float, smoothness: float, seed: int, probes:
             if t in curvature_at:
                 curvature.append(float(max_curvature(probe, algo.w).max()))
                 curvature.append(float(max_curvature(probe, env.theta).max()))
-        parts["train_sampler"].set_tasks(parts["tasks"].sample(cfg.algo.meta_batch_size, parts["task_rng"]))
+        oracle.set_tasks(parts["tasks"].sample(cfg.algo.meta_batch_size, parts["task_rng"]))
         inner_steps.append(float(algo.step(oracle).adaptation.steps.float().mean()))
     final = moreau_envelope(probe, algo.w, lam, smoothness, tol=EXACT_TOL)
     return {"T": T, "nu": nu, "seed": seed, "eta": eta, "alpha": step_size(T, eta), "probe_t": at,
