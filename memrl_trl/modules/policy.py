@@ -84,31 +84,17 @@ class PolicyNetwork(nn.Module):
         self._linears = [m for m in self.net if isinstance(m, TaskBatchedLinear)]
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        x = observation / self.obs_scale
-        w0 = self._linears[0].weight
-        if w0.dim() != 3:
-            return self.net(x)
-        # One task dim (the [B] stacks of the adaptation): the same layers' arithmetic, computed here without
-        # the per-layer module calls and reshapes (a third of a policy step at the paper's size, [2, 10]).
-        # The sub-layers' forward hooks, if anyone registers some, therefore run only for unstacked parameters.
-        if x.shape[0] != w0.shape[0]:
-            raise ValueError(
-                f"task-stacked parameters have task dims {(w0.shape[0],)} but the input's leading dims are "
-                f"{(x.shape[0],)}; the input batch must start with the parameters' batch (e.g. env [B, D])."
-            )
-        h = x.reshape(x.shape[0], -1, x.shape[-1])
-        *hidden, last = self._linears
-        act = self._activation
-        for layer in hidden:
-            h = act(torch.baddbmm(layer.bias.unsqueeze(1), h, layer.weight.transpose(1, 2)))
-        h = torch.baddbmm(last.bias.unsqueeze(1), h, last.weight.transpose(1, 2))
-        return h.view(*x.shape[:-1], h.shape[-1])
-
+        if self._linears[0].weight.dim() != 3:
+            return self.net(observation / self.obs_scale)
+        # One task dim (the [B] stacks of the adaptation): the same layers' arithmetic as one fused batched-GEMM
+        # chain, without the per-layer module calls and reshapes (a third of a policy step at the paper's size,
+        # [2, 10]). The sub-layers' forward hooks, if anyone registers some, run only for unstacked parameters.
+        return self.frozen()(observation)
 
     def frozen(self) -> Callable[[torch.Tensor], torch.Tensor]:
         """``forward`` with the parameters in place now bound once, for loops that call it many times with the
-        same θ (a rollout: H calls). Call it inside the ``to_module`` context that swaps θ in; the function
-        computes exactly what ``forward`` computes, without re-reading every layer's parameters at every call.
+        same θ (a rollout: H calls). Call it inside the ``to_module`` context that swaps θ in; ``forward`` of
+        task-stacked parameters is this function built and called once.
         """
         w0 = self._linears[0].weight
         if w0.dim() != 3:
