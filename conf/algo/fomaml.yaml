@@ -4,5 +4,6 @@ _partial_: true
 alpha: 0.1             # α, the meta step size
 meta_batch_size: 2     # B, tasks per iteration
 gamma: ${gamma}
-baseline: none         # "none" or "leave_one_out"
+baseline: none         # "none", "leave_one_out" or "linear" (linear feature baseline, fitted leave-one-out)
+gae_lambda: 1.0        # λ of GAE on the linear baseline (1: plain baseline; < 1 needs baseline: linear)
 meta_optimizer: null   # null: plain ascent step; or a torch.optim partial

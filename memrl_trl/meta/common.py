@@ -60,21 +60,25 @@ class PolicyGradientMeta(MetaAlgorithm):
         alpha: α, the meta step size of w ← w + α · direction (or the meta-optimizer's learning rate).
         meta_batch_size: B, tasks per iteration.
         gamma: discount γ.
-        baseline: variance-reduction baseline of the estimator (``"none"`` as in the paper).
+        baseline: variance-reduction baseline of the estimator (``"none"`` as in the paper, ``"leave_one_out"``
+            or ``"linear"``; see :class:`~memrl_trl.objectives.PolicyGradientLoss`).
         meta_optimizer: ``None`` for that plain step, or a ``torch.optim`` class / partial taking
             ``(params, lr=alpha)`` that receives -direction as the gradient of w.
         lr_name: the config key of the step size, for error messages (Reptile's is ``epsilon``).
+        gae_lambda: λ of GAE on the linear baseline's values (1: the plain baseline; < 1 needs
+            ``baseline="linear"``).
 
     FO-MAML and multi-task PG take exactly these arguments; MAML and Reptile add checks of their own.
     """
 
     def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
                  gamma: float = 0.99, baseline: str = "none",
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, lr_name: str = "alpha"):
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, lr_name: str = "alpha",
+                 gae_lambda: float = 1.0):
         super().__init__(policy, meta_batch_size)
         if not alpha > 0:
             raise ValueError(f"algo.{lr_name} (the meta step size) must be > 0; got {alpha!r}.")
-        self.loss = PolicyGradientLoss(policy, gamma=gamma, baseline=baseline)
+        self.loss = PolicyGradientLoss(policy, gamma=gamma, baseline=baseline, gae_lambda=gae_lambda)
         self.inner, self.alpha = inner, float(alpha)
         if meta_optimizer is not None:
             self.meta_optimizer = meta_optimizer(list(self.w.values(True, True)), lr=self.alpha)

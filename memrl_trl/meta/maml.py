@@ -19,9 +19,13 @@ Monte Carlo Estimator", eq. for the magic box 𝔐(x) = exp(x - ⊥x)):
 whose value is the sampled return, whose gradient is exactly the paper's estimator (eq. 8-9, reward-to-go
 with γ^l from the episode start), and whose Hessian is an unbiased estimate of ∇²J_i including the
 score-function term (the "DiCE" estimator of Rothfuss et al. 2019, ProMP, Section 4, there compared with their
-lower-variance but biased LVC estimator). With ``baseline="leave_one_out"`` the baseline enters as
-Σ_h (1 - 𝔐(log π_h)) b^h (Mao et al. 2019, "A Baseline for Any Order Gradient Estimation in Stochastic
-Computation Graphs"), which leaves the value and the unbiasedness of every derivative unchanged.
+lower-variance but biased LVC estimator). With ``baseline="leave_one_out"`` or ``"linear"`` the baseline b^h
+(the mean of R^h over the task's other trajectories, or γ^h V_h of the leave-one-trajectory-out linear feature
+baseline) enters as Σ_h (1 - 𝔐(log π_h)) b^h (Mao et al. 2019, "A Baseline for Any Order Gradient Estimation
+in Stochastic Computation Graphs"), which leaves the value and the unbiasedness of every derivative unchanged.
+GAE advantages (``gae_lambda`` < 1) are not a baseline term of that kind, so MAML refuses them. Steps after a
+trajectory's first done (auto-reset episodes inside the window) are masked out of the surrogate: their rewards
+are 0 and their log-probs constants.
 
 With ``exact=true`` the inner and outer J_i are the exact DP values (:class:`~memrl_trl.exact.ExactOracle`),
 and the meta-gradient is autograd through the exact J and the K inner steps.
@@ -40,7 +44,7 @@ from tensordict import TensorDict, TensorDictBase
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
 from memrl_trl.exact.oracle import is_exact
 from memrl_trl.meta.common import PolicyGradientMeta, like, per_task_norm
-from memrl_trl.objectives.policy_gradient import discounted_reward_to_go
+from memrl_trl.objectives.policy_gradient import baseline_values, discounted_reward_to_go
 
 __all__ = ["MAML", "dice_surrogate", "magic_box"]
 
@@ -50,26 +54,24 @@ def magic_box(x: torch.Tensor) -> torch.Tensor:
     return torch.exp(x - x.detach())
 
 
-def dice_surrogate(log_prob: torch.Tensor, reward: torch.Tensor, gamma: float,
-                   baseline: str = "none") -> torch.Tensor:
+def dice_surrogate(log_prob: torch.Tensor, reward: torch.Tensor, gamma: float, baseline: str = "none",
+                   valid: torch.Tensor | None = None, observation: torch.Tensor | None = None) -> torch.Tensor:
     """Per-task DiCE objective for ``[*T, D, H]`` log-probs and rewards: ``[*T]``.
 
-    mean over D of Σ_h 𝔐(Σ_{t≤h} log π_t) γ^h r_h  [+ Σ_h (1 - 𝔐(log π_h)) b^h with the leave-one-out baseline],
-    where b^h is the mean of R^h = Σ_{l≥h} γ^l r_l over the other trajectories of the task.
+    mean over D of Σ_h 𝔐(Σ_{t≤h} log π_t) γ^h r_h  [+ Σ_h (1 - 𝔐(log π_h)) b^h with a baseline], where b^h is
+    :func:`~memrl_trl.objectives.policy_gradient.baseline_values`: the mean of R^h = Σ_{l≥h} γ^l r_l over the
+    other trajectories of the task (``"leave_one_out"``), or γ^h V_h of the linear feature baseline
+    (``"linear"``, which needs ``observation``). ``valid`` (``[*T, D, H]``, :func:`valid_mask`) drops the steps
+    after each trajectory's first done: their rewards count 0 and their log-probs are constants.
     """
-    H = reward.shape[-1]
-    disc = gamma ** torch.arange(H, dtype=reward.dtype, device=reward.device)
+    if valid is not None:
+        log_prob = torch.where(valid, log_prob, 0)
+        reward = torch.where(valid, reward, 0)
+    disc = gamma ** torch.arange(reward.shape[-1], dtype=reward.dtype, device=reward.device)
     value = (magic_box(log_prob.cumsum(-1)) * (disc * reward).detach()).sum(-1)
-    if baseline == "leave_one_out":
-        D = reward.shape[-2]
-        if D < 2:
-            raise ValueError("the leave_one_out baseline needs at least 2 trajectories per task "
-                             "(env.num_trajectories >= 2).")
-        R = discounted_reward_to_go(reward, gamma).detach()
-        b = (R.sum(-2, keepdim=True) - R) / (D - 1)
+    b = baseline_values(reward.detach(), gamma, baseline, valid=valid, observation=observation)
+    if b is not None:
         value = value + ((1.0 - magic_box(log_prob)) * b).sum(-1)
-    elif baseline != "none":
-        raise ValueError(f"baseline must be 'none' or 'leave_one_out'; got {baseline!r}.")
     return value.mean(-1)
 
 
@@ -87,8 +89,11 @@ class MAML(PolicyGradientMeta):
         alpha: α, the meta step size on the meta-gradient (or the meta-optimizer's learning rate).
         meta_batch_size: B, tasks per iteration.
         gamma: discount γ.
-        baseline: ``"none"`` or ``"leave_one_out"`` (entering the DiCE surrogate as in Mao et al. 2019).
+        baseline: ``"none"``, ``"leave_one_out"`` or ``"linear"`` (entering the DiCE surrogate as in Mao et al.
+            2019).
         meta_optimizer: ``None`` for w ← w + α ∇_w J, or a ``torch.optim`` class / partial.
+        gae_lambda: must be 1: the DiCE surrogate takes a baseline, not GAE advantages (the argument exists so
+            that every algorithm's config has the same keys).
 
     ``adapt`` (evaluation) runs the same K plain-PG steps without keeping the graph.
     """
@@ -97,7 +102,10 @@ class MAML(PolicyGradientMeta):
 
     def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
                  gamma: float = 0.99, baseline: str = "none",
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, gae_lambda: float = 1.0):
+        if gae_lambda != 1.0:
+            raise ValueError(f"MAML's DiCE surrogate takes a baseline, not GAE advantages; set algo.gae_lambda=1 "
+                             f"(got {gae_lambda!r}).")
         if inner.optimizer is not None:
             raise ValueError(
                 "MAML differentiates through plain gradient-ascent inner steps, so the inner solver must have "
@@ -116,8 +124,9 @@ class MAML(PolicyGradientMeta):
             J = source.expected_return(theta)
             return J, TensorDict(objective=J.detach(), **{"return": J.detach()}, return_mean=J.detach().mean())
         batch = source.sample(theta)
-        reward = batch.get(("next", self.loss.tensor_keys.reward)).reshape(batch.batch_size)
-        value = dice_surrogate(self.loss.log_prob(batch, theta), reward, self.gamma, self.baseline)
+        reward, valid = self.loss.rewards(batch)            # zero after each trajectory's first done
+        value = dice_surrogate(self.loss.log_prob(batch, theta), reward, self.gamma, self.baseline, valid=valid,
+                               observation=self.loss.observation(batch))
         ret = discounted_reward_to_go(reward, self.gamma)[..., 0].mean(-1)
         diag = TensorDict(objective=value.detach(), **{"return": ret}, return_mean=ret.mean(),
                           batch_size=[])

@@ -38,18 +38,22 @@ class MEMRL(MetaAlgorithm):
         alpha: α > 0 with α·λ ≤ 1, the meta step size (paper: 0.1).
         meta_batch_size: B, tasks per iteration (paper: 2).
         gamma: discount γ of the tasks' returns.
-        baseline: variance-reduction baseline of the inner estimator (``"none"`` in the paper).
+        baseline: variance-reduction baseline of the inner estimator (``"none"`` in the paper, ``"leave_one_out"``
+            or ``"linear"``; see :class:`~memrl_trl.objectives.PolicyGradientLoss`).
         meta_optimizer: ``None`` for step 8 as written, or a ``torch.optim`` class / partial taking
             ``(params, lr=alpha)`` that receives -mean_i λ(θ̃_i - w) as the gradient of w.
         entropy_coeff: c ≥ 0, an optional entropy bonus c·Ĥ_i(θ) added to the inner objective F̃_i
             (:class:`~memrl_trl.objectives.MoreauProximalLoss`); 0 (the paper) leaves F̃ as written.
+        gae_lambda: λ of GAE on the linear baseline's values in the inner estimator (1: the plain baseline;
+            < 1 needs ``baseline="linear"`` and trades a bias for a lower variance).
     """
 
     name = "memrl"
 
     def __init__(self, policy, inner: ProximalAscent, lam: float = 2.0, alpha: float = 0.1,
                  meta_batch_size: int = 2, gamma: float = 0.99, baseline: str = "none",
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, entropy_coeff: float = 0.0):
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, entropy_coeff: float = 0.0,
+                 gae_lambda: float = 1.0):
         super().__init__(policy, meta_batch_size)
         if not alpha > 0:
             raise ValueError(f"algo.alpha (the meta step size α) must be > 0; got {alpha!r}.")
@@ -58,7 +62,8 @@ class MEMRL(MetaAlgorithm):
                 f"algo.alpha * algo.lam must be <= 1 so that step 8, w <- (1 - αλ)w + αλ·mean θ̃, is an "
                 f"average; got α={alpha}, λ={lam} (αλ={alpha * lam:g}). Lower algo.alpha to at most {1 / lam:g}."
             )
-        self.loss = MoreauProximalLoss(policy, lam=lam, gamma=gamma, baseline=baseline, entropy_coeff=entropy_coeff)
+        self.loss = MoreauProximalLoss(policy, lam=lam, gamma=gamma, baseline=baseline, entropy_coeff=entropy_coeff,
+                                       gae_lambda=gae_lambda)
         self.inner, self.lam, self.alpha = inner, float(lam), float(alpha)
         if meta_optimizer is not None:
             self.meta_optimizer = meta_optimizer(list(self.w.values(True, True)), lr=self.alpha)

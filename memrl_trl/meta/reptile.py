@@ -31,21 +31,23 @@ class Reptile(PolicyGradientMeta):
         epsilon: ε ∈ (0, 1], the outer step size (Reptile's interpolation towards mean θ̃).
         meta_batch_size: B, tasks per iteration.
         gamma: discount γ.
-        baseline: variance-reduction baseline of the estimator.
+        baseline: variance-reduction baseline of the estimator (``"none"``, ``"leave_one_out"`` or ``"linear"``).
         meta_optimizer: ``None`` for the plain step, or a ``torch.optim`` class / partial with lr ε that
             receives -(mean θ̃ - w) as w's gradient (Nichol et al. also use Adam this way).
+        gae_lambda: λ of GAE on the linear baseline's values (1: the plain baseline; < 1 needs
+            ``baseline="linear"``).
     """
 
     name = "reptile"
 
     def __init__(self, policy, inner: ProximalAscent, epsilon: float = 0.2, meta_batch_size: int = 2,
                  gamma: float = 0.99, baseline: str = "none",
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, gae_lambda: float = 1.0):
         if meta_optimizer is None and not 0 < epsilon <= 1:
             raise ValueError(f"algo.epsilon (Reptile's ε) must be in (0, 1] so that w moves towards mean θ̃ "
                              f"without overshooting; got {epsilon!r}.")
         super().__init__(policy, inner, meta_batch_size=meta_batch_size, gamma=gamma, baseline=baseline,
-                         alpha=epsilon, meta_optimizer=meta_optimizer, lr_name="epsilon")
+                         alpha=epsilon, meta_optimizer=meta_optimizer, lr_name="epsilon", gae_lambda=gae_lambda)
         self.epsilon = float(epsilon)
 
     def step(self, sampler) -> MetaStep:

@@ -1,13 +1,26 @@
-"""Objectives: the paper's policy-gradient estimator and the Moreau proximal inner loss."""
+"""Objectives: the paper's policy-gradient estimator, its baselines and the Moreau proximal inner loss."""
 
+from memrl_trl.objectives.baselines import (
+    gae_advantages,
+    linear_baseline_features,
+    linear_feature_values,
+    returns_to_go,
+)
 from memrl_trl.objectives.moreau import MoreauProximalLoss, envelope_gradient, squared_distance
 from memrl_trl.objectives.policy_gradient import (
     BASELINES,
     PolicyGradientLoss,
+    baseline_values,
     discounted_reward_to_go,
+    distribution_class,
+    masked_rewards,
     policy_gradient_surrogate,
+    policy_gradient_weights,
     sampled_return,
+    valid_mask,
 )
 
-__all__ = ["BASELINES", "MoreauProximalLoss", "PolicyGradientLoss", "discounted_reward_to_go",
-           "envelope_gradient", "policy_gradient_surrogate", "sampled_return", "squared_distance"]
+__all__ = ["BASELINES", "MoreauProximalLoss", "PolicyGradientLoss", "baseline_values", "discounted_reward_to_go",
+           "distribution_class", "envelope_gradient", "gae_advantages", "linear_baseline_features",
+           "linear_feature_values", "masked_rewards", "policy_gradient_surrogate", "policy_gradient_weights",
+           "returns_to_go", "sampled_return", "squared_distance", "valid_mask"]

@@ -66,10 +66,13 @@ class MoreauProximalLoss(PolicyGradientLoss):
         actor_network: the policy; its own parameters are the default θ.
         lam: λ > 0, the proximal weight (the paper uses λ = 2).
         gamma: discount γ.
-        baseline: variance-reduction baseline of the estimator (``"none"`` in the paper).
+        baseline: variance-reduction baseline of the estimator (``"none"`` in the paper, ``"leave_one_out"`` or
+            ``"linear"``).
         entropy_coeff: c ≥ 0 of the optional entropy bonus ``loss_entropy`` (see
             :class:`~memrl_trl.objectives.PolicyGradientLoss`); 0 (the paper) leaves it out. With c > 0 the
             inner problem becomes max_θ J̃_i(θ) + c·Ĥ_i(θ) - λ/2‖θ - w‖².
+        gae_lambda: λ of GAE on the linear baseline's values (1: the plain baseline; < 1 needs
+            ``baseline="linear"``), see :class:`~memrl_trl.objectives.PolicyGradientLoss`.
 
     ``forward(td, params=theta, anchor=w)`` takes task-stacked θ ``[*T]`` and the anchor w (shared or
     ``[*T]``). Besides the two losses it returns, detached: ``objective`` (J̃ surrogate per task),
@@ -81,10 +84,11 @@ class MoreauProximalLoss(PolicyGradientLoss):
     """
 
     def __init__(self, actor_network: TensorDictModule, lam: float = 2.0, gamma: float = 0.99,
-                 baseline: str = "none", entropy_coeff: float = 0.0):
+                 baseline: str = "none", entropy_coeff: float = 0.0, gae_lambda: float = 1.0):
         if not lam > 0:
             raise ValueError(f"lam must be > 0 (the proximal weight λ; Hydra: algo.lam); got {lam}.")
-        super().__init__(actor_network, gamma=gamma, baseline=baseline, entropy_coeff=entropy_coeff)
+        super().__init__(actor_network, gamma=gamma, baseline=baseline, entropy_coeff=entropy_coeff,
+                         gae_lambda=gae_lambda)
         self.lam = float(lam)
         self._set_out_keys()
 

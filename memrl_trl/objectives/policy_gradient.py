@@ -1,4 +1,4 @@
-"""The paper's policy-gradient estimator (eq. 8-9) as a TorchRL ``LossModule``.
+"""The paper's policy-gradient estimator (eq. 8-9) as a TorchRL ``LossModule``, for any task family.
 
 For a trajectory τ = (s_0, a_0, r_0, ..., s_{H-1}, a_{H-1}, r_{H-1}) of task i,
 
@@ -6,11 +6,36 @@ For a trajectory τ = (s_0, a_0, r_0, ..., s_{H-1}, a_{H-1}, r_{H-1}) of task i,
 
 with γ^l counted from the start of the episode (not γ^{l-h}), and ∇J̃_i(D; θ) is the mean of g_i over the
 trajectories of the batch D (eq. 9). It is an unbiased estimate of ∇J_i(θ) (tests compare it with the exact
-DP gradient). The loss returns ``-J̃`` as a surrogate whose autograd gradient is exactly that estimate.
+DP gradient and with the analytic gradient of a Gaussian bandit). The loss returns ``-J̃`` as a surrogate
+whose autograd gradient is exactly that estimate.
 
 Batches are laid out ``[*T, D, H]``: any leading task dims ``*T``, then trajectories, then time (TorchRL's
 rollouts and collectors put time last). Per-task quantities keep the ``[*T]`` shape; the loss sums over tasks
 so that one backward pass gives every task's gradient in its own slice of task-stacked parameters.
+
+**Episodes shorter than the window.** Collectors reset a sub-env after a done and keep stepping a new episode
+inside the same H steps. Only the steps up to and including each trajectory's first done count
+(:func:`valid_mask`, read from ``("next", "done")``): later rewards are dropped from every R^h and from the
+returns, later log-probs contribute nothing. Without a done key (or with the only done at the last step, as on
+the grid) every step counts and the numbers are those of the unmasked formulas, bit for bit.
+
+**Actions with several dimensions.** Log-probs (and entropies) that a distribution returns per action
+dimension (``torch.distributions.Normal``: ``[*T, D, H, A]``) are summed over the dims beyond the batch's, so
+a factorised Gaussian gives the same loss with ``Normal`` as with ``torchrl.modules.IndependentNormal``.
+
+**Baselines** (``baseline``), all of which keep the estimator unbiased: the per-step weight R^h becomes
+R^h - b^h with
+
+* ``"none"``: b = 0 (the paper);
+* ``"leave_one_out"``: b^h_j = mean of R^h over the other D - 1 trajectories of the task;
+* ``"linear"``: b^h_j = γ^h V_j(s_h, h), the linear feature baseline of Duan et al. 2016 (rllab; MAML's and
+  pytorch-maml-rl's), a ridge fit of the return-to-go G_h = Σ_{l≥h} γ^{l-h} r_l on [s, s², h/100, (h/100)²,
+  (h/100)³, 1], fitted per task on the *other* D - 1 trajectories (unbiased; pytorch-maml-rl fits in-sample,
+  which is slightly biased): :mod:`memrl_trl.objectives.baselines`. The weight is γ^h (G_h - V_h), i.e. the
+  paper's γ^h from the episode start is kept.
+
+With ``baseline="linear"`` and ``gae_lambda`` λ < 1 the weight is γ^h A_h with A the GAE(γ, λ) advantages on V
+(Schulman et al. 2016): lower variance, biased unless V is exact. λ = 1 is the plain linear baseline.
 """
 
 from __future__ import annotations
@@ -19,14 +44,30 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModule
 from tensordict.utils import NestedKey
+from torch.distributions import Distribution
 from torchrl.objectives import LossModule
 
-__all__ = ["BASELINES", "PolicyGradientLoss", "discounted_reward_to_go", "policy_gradient_surrogate",
-           "sampled_return"]
+from memrl_trl.objectives.baselines import gae_advantages, linear_feature_values, returns_to_go
 
-BASELINES = ("none", "leave_one_out")
+__all__ = ["BASELINES", "PolicyGradientLoss", "baseline_values", "discounted_reward_to_go", "distribution_class",
+           "masked_rewards", "policy_gradient_surrogate", "policy_gradient_weights", "sampled_return", "valid_mask"]
+
+BASELINES = ("none", "leave_one_out", "linear")
+
+
+def valid_mask(done: torch.Tensor) -> torch.Tensor:
+    """True on the steps up to and including each trajectory's first done, False after (time last).
+
+    Args:
+        done: ``[..., H]`` bool done flags (``("next", "done")`` with its trailing dim squeezed).
+
+    >>> valid_mask(torch.tensor([False, True, False, True]))
+    tensor([ True,  True, False, False])
+    """
+    d = done.long()
+    return (d.cumsum(-1) - d) == 0          # no done strictly before step h
 
 
 def discounted_reward_to_go(reward: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -35,26 +76,125 @@ def discounted_reward_to_go(reward: torch.Tensor, gamma: float) -> torch.Tensor:
     >>> discounted_reward_to_go(torch.tensor([1.0, 1.0, 1.0]), 0.5)
     tensor([1.7500, 0.7500, 0.2500])
     """
-    H = reward.shape[-1]
-    disc = gamma ** torch.arange(H, dtype=reward.dtype, device=reward.device)
-    return (disc * reward).flip(-1).cumsum(-1).flip(-1)
+    return (_discounts(reward, gamma) * reward).flip(-1).cumsum(-1).flip(-1)
 
 
-def sampled_return(batch: TensorDictBase, gamma: float, reward_key: NestedKey = ("next", "reward")) -> torch.Tensor:
-    """Per-task discounted return Σ_h γ^h r_h, averaged over the D trajectories of a ``[*T, D, H]`` batch."""
+def _discounts(like: torch.Tensor, gamma: float) -> torch.Tensor:
+    """γ^h for h < H (the last dim of ``like``)."""
+    return gamma ** torch.arange(like.shape[-1], dtype=like.dtype, device=like.device)
+
+
+def masked_rewards(batch: TensorDictBase, reward_key: NestedKey = ("next", "reward"),
+                   done_key: NestedKey = ("next", "done")) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """(rewards ``[*T, D, H]`` with those after each trajectory's first done set to 0, the valid mask or ``None``).
+
+    ``None`` (every step counts) when the batch has no ``done_key``.
+    """
     reward = batch.get(reward_key).reshape(batch.batch_size)
+    done = batch.get(done_key, None)
+    if done is None:
+        return reward, None
+    valid = valid_mask(done.reshape(batch.batch_size))
+    return torch.where(valid, reward, 0), valid
+
+
+def sampled_return(batch: TensorDictBase, gamma: float, reward_key: NestedKey = ("next", "reward"),
+                   done_key: NestedKey = ("next", "done"), discounted: bool = True) -> torch.Tensor:
+    """Per-task return, mean over the D trajectories of a ``[*T, D, H]`` batch: ``[*T]``.
+
+    Σ_h γ^h r_h (``discounted``) or Σ_h r_h (``discounted=False``, e.g. the undiscounted returns that
+    locomotion benchmarks report), over each trajectory's steps up to and including its first done (all steps
+    when the batch has no ``done_key``).
+    """
+    reward, _ = masked_rewards(batch, reward_key, done_key)
+    if not discounted:
+        return reward.sum(-1).mean(-1)
     return discounted_reward_to_go(reward, gamma)[..., 0].mean(-1)
 
 
-def policy_gradient_surrogate(log_prob: torch.Tensor, reward_to_go: torch.Tensor,
-                              baseline: str = "none") -> torch.Tensor:
-    """Per-task surrogate whose gradient is ∇J̃ (eq. 9): mean over D of Σ_h log π(a_h|s_h) (R^h - b^h).
+def _check_gae(baseline: str, gae_lambda: float) -> None:
+    if not 0.0 <= gae_lambda <= 1.0:
+        raise ValueError(f"gae_lambda (Hydra: algo.gae_lambda) must be in [0, 1]; got {gae_lambda!r}.")
+    if gae_lambda != 1.0 and baseline != "linear":
+        raise ValueError(
+            f"gae_lambda={gae_lambda} (Hydra: algo.gae_lambda) computes GAE advantages on the values of the linear "
+            f"baseline, so it needs baseline='linear' (algo.baseline=linear); got baseline={baseline!r}. Set "
+            f"algo.baseline=linear, or algo.gae_lambda=1."
+        )
+
+
+def baseline_values(reward: torch.Tensor, gamma: float, baseline: str = "none", *, valid: torch.Tensor | None = None,
+                    observation: torch.Tensor | None = None,
+                    reward_to_go: torch.Tensor | None = None) -> torch.Tensor | None:
+    """The baseline b^h ``[*T, D, H]`` subtracted from R^h (in R^h's units, γ^h from the episode start), detached.
+
+    Args:
+        reward: ``[*T, D, H]`` rewards (those after each trajectory's first done are dropped where ``valid`` is
+            given; :func:`masked_rewards`).
+        gamma: γ.
+        baseline: ``"none"`` (returns ``None``), ``"leave_one_out"`` (mean of R^h over the task's other
+            trajectories) or ``"linear"`` (γ^h V_h of the leave-one-trajectory-out linear feature baseline).
+        valid: ``[*T, D, H]`` valid mask (``None``: all steps).
+        observation: ``[*T, D, H, *obs]`` states, needed by ``"linear"``.
+        reward_to_go: R^h if already computed (else computed from ``reward``).
+    """
+    if baseline == "none":
+        return None
+    if valid is not None:
+        reward = torch.where(valid, reward, 0)
+    if baseline not in BASELINES:
+        raise ValueError(f"baseline must be one of {BASELINES}; got {baseline!r}.")
+    D = reward.shape[-2]
+    if D < 2:
+        raise ValueError(f"the {baseline} baseline needs at least 2 trajectories per task "
+                         "(env.num_trajectories >= 2).")
+    if baseline == "leave_one_out":
+        R = (discounted_reward_to_go(reward, gamma) if reward_to_go is None else reward_to_go).detach()
+        return (R.sum(-2, keepdim=True) - R) / (D - 1)
+    if observation is None:
+        raise ValueError("the linear baseline needs the observations (it regresses returns on them): pass "
+                         "observation=[*T, D, H, ...].")
+    values = linear_feature_values(observation, returns_to_go(reward.detach(), gamma), valid)
+    return _discounts(values, gamma) * values
+
+
+def policy_gradient_weights(reward: torch.Tensor, gamma: float, baseline: str = "none", *,
+                            valid: torch.Tensor | None = None, observation: torch.Tensor | None = None,
+                            gae_lambda: float = 1.0, reward_to_go: torch.Tensor | None = None) -> torch.Tensor:
+    """The per-step weights ψ_h of the estimator Σ_h ∇log π(a_h|s_h) ψ_h, ``[*T, D, H]``, detached.
+
+    ψ_h = R^h - b^h (:func:`baseline_values`), or γ^h A_h with A the GAE(γ, ``gae_lambda``) advantages on the
+    linear baseline's values when ``gae_lambda`` < 1 (``baseline="linear"`` only). Zero on invalid steps.
+    Arguments as for :func:`baseline_values`.
+    """
+    _check_gae(baseline, gae_lambda)
+    if valid is not None:
+        reward = torch.where(valid, reward, 0)
+    R = (discounted_reward_to_go(reward, gamma) if reward_to_go is None else reward_to_go).detach()
+    if gae_lambda != 1.0:
+        if observation is None:
+            raise ValueError("GAE on the linear baseline needs the observations: pass observation=[*T, D, H, ...].")
+        r = reward.detach()
+        values = linear_feature_values(observation, returns_to_go(r, gamma), valid)
+        psi = _discounts(values, gamma) * gae_advantages(r, values, valid, gamma, gae_lambda)
+    else:
+        b = baseline_values(reward, gamma, baseline, valid=valid, observation=observation, reward_to_go=R)
+        psi = R if b is None else R - b
+    return psi if valid is None else torch.where(valid, psi, 0)
+
+
+def policy_gradient_surrogate(log_prob: torch.Tensor, reward_to_go: torch.Tensor, baseline: str = "none",
+                              valid: torch.Tensor | None = None) -> torch.Tensor:
+    """Per-task surrogate whose gradient is ∇J̃ (eq. 9): mean over D of Σ_{valid h} log π(a_h|s_h) (R^h - b^h).
 
     Args:
         log_prob: ``[*T, D, H]`` log π(a_h|s_h; θ), differentiable.
-        reward_to_go: ``[*T, D, H]`` R^h (treated as a constant).
-        baseline: ``"none"`` (the paper) or ``"leave_one_out"``: b^h_j is the mean of R^h over the other
-            D-1 trajectories of the same task, which leaves the estimate unbiased and lowers its variance.
+        reward_to_go: ``[*T, D, H]`` R^h, or any per-step weights ψ_h (treated as a constant).
+        baseline: ``"none"`` (the paper; use it with weights from :func:`policy_gradient_weights`) or
+            ``"leave_one_out"``: b^h_j is the mean of R^h over the other D-1 trajectories of the same task,
+            which leaves the estimate unbiased and lowers its variance. ``"linear"`` needs the observations:
+            compute its weights with :func:`policy_gradient_weights`.
+        valid: ``[*T, D, H]`` bool, the steps that count (:func:`valid_mask`); ``None``: all.
 
     Returns:
         ``[*T]`` surrogate values.
@@ -66,9 +206,43 @@ def policy_gradient_surrogate(log_prob: torch.Tensor, reward_to_go: torch.Tensor
             raise ValueError("the leave_one_out baseline needs at least 2 trajectories per task "
                              "(env.num_trajectories >= 2).")
         R = R - (R.sum(-2, keepdim=True) - R) / (D - 1)
+    elif baseline == "linear":
+        raise ValueError("the linear baseline needs the observations: compute the weights with "
+                         "policy_gradient_weights(reward, gamma, 'linear', observation=...) and pass them here with "
+                         "baseline='none'.")
     elif baseline != "none":
         raise ValueError(f"baseline must be one of {BASELINES}; got {baseline!r}.")
+    if valid is not None:
+        log_prob = torch.where(valid, log_prob, 0)
     return (log_prob * R).sum(-1).mean(-1)
+
+
+def _sum_event_dims(x: torch.Tensor, batch_dims: int) -> torch.Tensor:
+    """Sum the per-action-dimension terms of a log-prob or entropy (dims beyond the batch's)."""
+    return x.sum(tuple(range(batch_dims, x.dim()))) if x.dim() > batch_dims else x
+
+
+def distribution_class(actor) -> type | None:
+    """The distribution class of a ``ProbabilisticActor`` (its last probabilistic module), or ``None``."""
+    found = None
+    for module in actor.modules():
+        if isinstance(module, ProbabilisticTensorDictModule):
+            found = module
+    cls = getattr(found if found is not None else actor, "distribution_class", None)
+    return cls if isinstance(cls, type) else None
+
+
+def _entropy_kind(cls: type | None) -> str | None:
+    """``"analytic"``, ``"sampled"`` (no entropy(), a reparameterised rsample()), ``"none"``, or ``None`` (unknown)."""
+    if cls is None or not issubclass(cls, Distribution):
+        return None
+    if cls.entropy is not Distribution.entropy:
+        return "analytic"
+    has_rsample = getattr(cls, "has_rsample", False)
+    # TransformedDistribution / Independent make has_rsample a property of the base: trust an own rsample()
+    if has_rsample is True or (isinstance(has_rsample, property) and cls.rsample is not Distribution.rsample):
+        return "sampled"
+    return "none"
 
 
 class PolicyGradientLoss(LossModule):
@@ -77,12 +251,24 @@ class PolicyGradientLoss(LossModule):
     Args:
         actor_network: the policy (a ``ProbabilisticActor``); its parameters are the default θ.
         gamma: discount γ.
-        baseline: see :func:`policy_gradient_surrogate`.
+        baseline: ``"none"`` (the paper), ``"leave_one_out"`` or ``"linear"`` (see the module docstring); the
+            last two need D ≥ 2 trajectories per task, ``"linear"`` also the observations.
         entropy_coeff: c ≥ 0, weight of the optional entropy bonus (0: the paper's estimator alone).
+        gae_lambda: λ ∈ [0, 1] of GAE on the linear baseline's values; 1 (the default) is the plain baseline, and
+            λ < 1 needs ``baseline="linear"``.
+
+    Every per-step quantity counts only the steps up to and including each trajectory's first done
+    (``("next", "done")``; all steps when absent). Multi-dimensional log-probs and entropies are summed over
+    the action dims.
 
     With ``entropy_coeff`` c > 0 it also returns ``loss_entropy`` = -c Σ_i mean_D Σ_h H(π(·|s_h; θ_i)), an
     entropy bonus on the sampled states (not part of the paper's eq. 8-9; 0, the default, leaves it out), and
-    ``entropy`` (per task, mean nats per step).
+    ``entropy`` (per task, mean nats per valid step). H is the distribution's analytic ``entropy()`` where it
+    has one (categorical, Normal, IndependentNormal); otherwise (TorchRL's ``TanhNormal``) the one-sample
+    estimate -log π(ã|s_h) with ã = ``rsample()``, reparameterised, so its value is an unbiased estimate of H
+    and its gradient an unbiased estimate of ∇H (the score term -∇_θ log π(a) has mean 0, the pathwise term
+    through ã is the rest). It draws random numbers (one ``rsample`` per forward). A distribution with neither
+    is refused when the loss is built.
 
     Forward returns ``loss_objective`` (the scalar to minimise) and detached diagnostics: ``objective``
     (per-task surrogate values), ``return`` (per-task sampled discounted return, mean over D) and
@@ -94,12 +280,18 @@ class PolicyGradientLoss(LossModule):
         """Keys read from the trajectory batch; change them with ``set_keys``.
 
         Attributes:
-            action: the taken action indices. Defaults to ``"action"``.
+            action: the taken actions. Defaults to ``"action"``.
             reward: the reward, read under ``"next"``. Defaults to ``"reward"``.
+            done: the done flag, read under ``"next"`` (optional: all steps count without it). Defaults to
+                ``"done"``.
+            observation: the state s_h the linear baseline regresses on (only read with
+                ``baseline="linear"``). Defaults to ``"observation"``.
         """
 
         action: NestedKey = "action"
         reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        observation: NestedKey = "observation"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -108,7 +300,7 @@ class PolicyGradientLoss(LossModule):
     target_actor_network_params: TensorDictBase
 
     def __init__(self, actor_network: TensorDictModule, gamma: float = 0.99, baseline: str = "none",
-                 entropy_coeff: float = 0.0):
+                 entropy_coeff: float = 0.0, gae_lambda: float = 1.0):
         super().__init__()
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1]; got {gamma}.")
@@ -116,12 +308,25 @@ class PolicyGradientLoss(LossModule):
             raise ValueError(f"baseline must be one of {BASELINES}; got {baseline!r}.")
         if not entropy_coeff >= 0:
             raise ValueError(f"entropy_coeff (Hydra: algo.entropy_coeff) must be >= 0; got {entropy_coeff!r}.")
+        _check_gae(baseline, gae_lambda)
+        self._entropy_kind = _entropy_kind(distribution_class(actor_network))
+        if entropy_coeff and self._entropy_kind == "none":
+            cls = distribution_class(actor_network)
+            raise ValueError(
+                f"entropy_coeff > 0 (Hydra: algo.entropy_coeff) needs a policy distribution with an analytic "
+                f"entropy() or a reparameterised rsample() (for a sampled estimate); {cls.__name__} has neither. "
+                f"Set algo.entropy_coeff=0 or use such a distribution."
+            )
         self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
         self.gamma, self.baseline, self.entropy_coeff = float(gamma), baseline, float(entropy_coeff)
+        self.gae_lambda = float(gae_lambda)
         self._set_in_keys()
 
     def _set_in_keys(self) -> None:
-        keys = [self.tensor_keys.action, ("next", self.tensor_keys.reward), *self.actor_network.in_keys]
+        keys = [self.tensor_keys.action, ("next", self.tensor_keys.reward), ("next", self.tensor_keys.done),
+                *self.actor_network.in_keys]
+        if self.baseline == "linear":
+            keys.append(self.tensor_keys.observation)
         self.in_keys = list(dict.fromkeys(keys))
         self.out_keys = ["loss_objective", "objective", "return", "return_mean"]
         if self.entropy_coeff:
@@ -137,8 +342,45 @@ class PolicyGradientLoss(LossModule):
             return self.actor_network.get_dist(tensordict)
 
     def log_prob(self, tensordict: TensorDictBase, params: TensorDictBase | None = None) -> torch.Tensor:
-        """log π(a_h|s_h; θ) of the stored actions, ``[*T, D, H]`` (differentiable in ``params``)."""
-        return self.dist(tensordict, params).log_prob(tensordict.get(self.tensor_keys.action))
+        """log π(a_h|s_h; θ) of the stored actions, ``[*T, D, H]`` (differentiable in ``params``; per-dimension
+        log-probs summed over the action dims)."""
+        return self._log_prob(self.dist(tensordict, params), tensordict)
+
+    def _log_prob(self, dist, tensordict: TensorDictBase) -> torch.Tensor:
+        return _sum_event_dims(dist.log_prob(tensordict.get(self.tensor_keys.action)), tensordict.batch_dims)
+
+    def entropy(self, dist, tensordict: TensorDictBase) -> torch.Tensor:
+        """H(π(·|s_h)) ``[*T, D, H]``: analytic, or -log π(ã|s_h) with ã = ``dist.rsample()`` (see the class doc)."""
+        ent = None
+        if self._entropy_kind != "sampled":
+            try:
+                ent = dist.entropy()
+            except NotImplementedError:
+                ent = None
+        if ent is None:
+            if not dist.has_rsample:
+                raise ValueError(f"entropy_coeff > 0 (Hydra: algo.entropy_coeff) needs a policy distribution with an "
+                                 f"analytic entropy() or a reparameterised rsample(); {type(dist).__name__} has "
+                                 f"neither. Set algo.entropy_coeff=0 or use such a distribution.")
+            ent = -dist.log_prob(dist.rsample())
+        return _sum_event_dims(ent, tensordict.batch_dims)
+
+    def rewards(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(rewards ``[*T, D, H]`` zeroed after each first done, the valid mask or ``None``): :func:`masked_rewards`."""
+        key = ("next", self.tensor_keys.reward)
+        if key not in tensordict.keys(True):
+            raise KeyError(f"reward key {key} not found in the batch; set it with loss.set_keys(reward=...).")
+        return masked_rewards(tensordict, key, ("next", self.tensor_keys.done))
+
+    def observation(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        """The states the linear baseline regresses on (``None`` unless ``baseline="linear"``)."""
+        if self.baseline != "linear":
+            return None
+        key = self.tensor_keys.observation
+        if key not in tensordict.keys(True):
+            raise KeyError(f"observation key {key!r} (read by the linear baseline) not found in the batch; set it with "
+                           f"loss.set_keys(observation=...).")
+        return tensordict.get(key)
 
     def forward(self, tensordict: TensorDictBase, params: TensorDictBase | None = None) -> TensorDictBase:
         if tensordict.ndim < 2:
@@ -146,15 +388,13 @@ class PolicyGradientLoss(LossModule):
                 f"PolicyGradientLoss expects trajectories laid out [*tasks, D, H] (time last); got batch "
                 f"{tuple(tensordict.batch_size)}. Pass whole episodes from a collector or env.rollout."
             )
-        key = ("next", self.tensor_keys.reward)
-        if key not in tensordict.keys(True):
-            raise KeyError(f"reward key {key} not found in the batch; set it with loss.set_keys(reward=...).")
-        reward = tensordict.get(key)
-        reward = reward.reshape(tensordict.batch_size)      # [*T, D, H, 1] -> [*T, D, H]
+        reward, valid = self.rewards(tensordict)                # [*T, D, H], zero after each first done
         R = discounted_reward_to_go(reward, self.gamma)
+        weights = policy_gradient_weights(reward, self.gamma, self.baseline, valid=valid,
+                                          observation=self.observation(tensordict), gae_lambda=self.gae_lambda,
+                                          reward_to_go=R)
         dist = self.dist(tensordict, params)
-        surrogate = policy_gradient_surrogate(dist.log_prob(tensordict.get(self.tensor_keys.action)), R,
-                                              self.baseline)
+        surrogate = policy_gradient_surrogate(self._log_prob(dist, tensordict), weights, "none", valid)
         ret = R[..., 0].mean(-1).detach()
         out = TensorDict(
             loss_objective=-surrogate.sum(),
@@ -165,7 +405,12 @@ class PolicyGradientLoss(LossModule):
         if self.entropy_coeff:
             # Entropy bonus c·Ĥ_i, Ĥ_i = mean over D of Σ_h H(π(·|s_h; θ_i)) at the sampled states: it keeps
             # actions that the estimator's signal has not reached yet (e.g. pausing on a goal) from dying out.
-            ent = dist.entropy()                                         # [*T, D, H]
+            ent = self.entropy(dist, tensordict)                         # [*T, D, H]
+            if valid is not None:
+                ent = torch.where(valid, ent, 0)
             out.set("loss_entropy", -self.entropy_coeff * ent.sum(-1).mean(-1).sum())
-            out.set("entropy", ent.mean((-2, -1)).detach())              # per task, nats per step
+            per_step = ent.mean((-2, -1))
+            if valid is not None:   # mean over valid steps: × (D·H / #valid), exactly 1 when all steps count
+                per_step = per_step * (valid.shape[-2] * valid.shape[-1] / valid.sum((-2, -1)))
+            out.set("entropy", per_step.detach())                        # per task, nats per step
         return out

@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from hydra.utils import instantiate
 from tensordict import TensorDict
 
 from memrl_trl.adaptation import ProximalAscent, TrajectorySampler
@@ -10,7 +11,7 @@ from memrl_trl.exact import ExactOracle, TabularGrid
 from memrl_trl.meta import FOMAML, MultiTask, Reptile
 from memrl_trl.modules import make_policy, stack_params
 from memrl_trl.objectives import PolicyGradientLoss
-from tests.helpers import RecordingSampler
+from tests.helpers import RecordingSampler, compose_cfg
 
 GOALS = torch.tensor([[3.0, 2.0], [-2.0, -3.0]])
 
@@ -137,3 +138,36 @@ def test_state_dict_round_trip(cls):
     algo.step(oracle)
     for key, p in algo.w.items(True, True):
         torch.testing.assert_close(p.data, after_two[key])
+
+
+@pytest.mark.parametrize("baseline,gae_lambda", [("leave_one_out", 1.0), ("linear", 1.0), ("linear", 0.8)])
+def test_multitask_sampled_update_uses_the_configured_baseline_and_gae(baseline, gae_lambda):
+    actor, sampler = _sampled()
+    algo = MultiTask(actor, ProximalAscent(steps=2, beta=0.2), alpha=0.5, baseline=baseline, gae_lambda=gae_lambda)
+    w0 = algo.w.data.clone()
+    algo.step(sampler)
+    loss = PolicyGradientLoss(actor, gamma=0.99, baseline=baseline, gae_lambda=gae_lambda)
+    t = stack_params(w0, 2).requires_grad_(True)
+    grads = torch.autograd.grad(-loss(sampler.batches[0], params=t)["loss_objective"], list(t.values(True, True)))
+    for (key, p), g in zip(algo.w.items(True, True), grads):
+        torch.testing.assert_close(p.data, w0[key] + 0.5 * g.mean(0), rtol=1e-5, atol=1e-7)
+    # and it differs from the paper's plain estimator on the same batch
+    plain = _estimator_grad(actor, sampler.batches[0], stack_params(w0, 2)).mean(0)
+    assert any(not torch.allclose(p.data, w0[k] + 0.5 * plain[k]) for k, p in algo.w.items(True, True))
+
+
+@pytest.mark.parametrize("name", ["memrl", "fomaml", "multitask", "reptile", "maml"])
+def test_every_algorithm_config_has_gae_lambda_and_hands_it_to_its_loss(name):
+    cfg = compose_cfg([f"algo={name}"])
+    assert cfg.algo.gae_lambda == 1.0
+    policy, inner = make_policy(hidden=4), ProximalAscent(steps=1)
+    algo = instantiate(cfg.algo)(policy=policy, inner=inner)
+    assert algo.loss.gae_lambda == 1.0 and algo.loss.baseline == "none"
+    if name == "maml":
+        with pytest.raises(ValueError, match="not GAE advantages"):
+            instantiate(cfg.algo, baseline="linear", gae_lambda=0.9)(policy=policy, inner=inner)
+        return
+    algo = instantiate(cfg.algo, baseline="linear", gae_lambda=0.9)(policy=policy, inner=inner)
+    assert algo.loss.gae_lambda == 0.9 and algo.loss.baseline == "linear"
+    with pytest.raises(ValueError, match=r"algo\.gae_lambda.*algo\.baseline"):
+        instantiate(cfg.algo, gae_lambda=0.9)(policy=policy, inner=inner)

@@ -8,7 +8,13 @@ from memrl_trl.exact import ExactOracle, TabularGrid
 from memrl_trl.meta import FOMAML, MAML
 from memrl_trl.meta.maml import dice_surrogate
 from memrl_trl.modules import make_policy, stack_params
-from memrl_trl.objectives import PolicyGradientLoss, discounted_reward_to_go, policy_gradient_surrogate
+from memrl_trl.objectives import (
+    PolicyGradientLoss,
+    discounted_reward_to_go,
+    policy_gradient_surrogate,
+    policy_gradient_weights,
+)
+from tests.helpers import RecordingSampler
 
 GOALS = torch.tensor([[3.0, 2.0], [-2.0, -3.0]])
 # A large inner step makes the second-order term big enough that FO-MAML visibly misses the true gradient.
@@ -123,6 +129,34 @@ def test_maml_needs_plain_gradient_inner_steps():
         MAML(actor, ProximalAscent(steps=2, beta=0.1, optimizer=torch.optim.Adam))
 
 
+def test_maml_takes_a_baseline_but_not_gae_advantages():
+    actor = make_policy(hidden=8, seed=0)
+    with pytest.raises(ValueError, match=r"DiCE surrogate takes a baseline, not GAE advantages.*algo\.gae_lambda=1"):
+        MAML(actor, ProximalAscent(steps=2, beta=0.1), baseline="linear", gae_lambda=0.9)
+    maml = MAML(actor, ProximalAscent(steps=2, beta=0.1), baseline="linear", gae_lambda=1.0)
+    assert maml.loss.baseline == "linear" and maml.loss.gae_lambda == 1.0
+
+
+@pytest.mark.parametrize("baseline", ["none", "linear"])
+def test_maml_inner_objective_is_the_dice_surrogate_of_its_batch(baseline):
+    """MAML's sampled inner value is DiCE on the batch it drew (value: the return; gradient: the estimator)."""
+    env = GridNavigationEnv(num_tasks=2, num_trajectories=6, horizon=5, seed=0)
+    actor = make_policy(hidden=8, seed=0)
+    sampler = RecordingSampler(TrajectorySampler(env, actor))
+    sampler.set_tasks(GOALS)
+    maml = MAML(actor, ProximalAscent(steps=1, beta=0.1), gamma=0.9, baseline=baseline)
+    theta = stack_params(maml.w.data, 2).requires_grad_(True)
+    value, diag = maml.inner_objective(sampler, theta)
+    batch = sampler.batches[0]
+    torch.testing.assert_close(value.detach(), diag["return"])
+    leaves = list(theta.values(True, True))
+    g_dice = torch.autograd.grad(value.sum(), leaves)
+    g_loss = torch.autograd.grad(-PolicyGradientLoss(actor, gamma=0.9, baseline=baseline)(batch, params=theta)
+                                 ["loss_objective"], leaves)
+    for a, b in zip(g_dice, g_loss):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
 def _sampled_batch(D=6, H=5):
     env = GridNavigationEnv(num_tasks=2, num_trajectories=D, horizon=H, seed=0)
     actor = make_policy(hidden=8, seed=0)
@@ -131,13 +165,13 @@ def _sampled_batch(D=6, H=5):
     return actor, sampler.sample()
 
 
-@pytest.mark.parametrize("baseline", ["none", "leave_one_out"])
+@pytest.mark.parametrize("baseline", ["none", "leave_one_out", "linear"])
 def test_dice_surrogate_value_is_the_return_and_its_gradient_is_the_papers_estimator(baseline):
     actor, batch = _sampled_batch()
     loss = PolicyGradientLoss(actor, gamma=0.9, baseline=baseline)
     theta = stack_params(loss.actor_network_params.data, 2).requires_grad_(True)
     reward = batch["next", "reward"].reshape(batch.batch_size)
-    dice = dice_surrogate(loss.log_prob(batch, theta), reward, 0.9, baseline)
+    dice = dice_surrogate(loss.log_prob(batch, theta), reward, 0.9, baseline, observation=batch["observation"])
     torch.testing.assert_close(dice.detach(), discounted_reward_to_go(reward, 0.9)[..., 0].mean(-1))
     leaves = list(theta.values(True, True))
     g_dice = torch.autograd.grad(dice.sum(), leaves)
@@ -146,7 +180,7 @@ def test_dice_surrogate_value_is_the_return_and_its_gradient_is_the_papers_estim
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("baseline", ["none", "leave_one_out"])
+@pytest.mark.parametrize("baseline", ["none", "leave_one_out", "linear"])
 def test_dice_hessian_estimates_the_exact_hessian_and_the_naive_surrogate_does_not(baseline):
     """The dependence of D on θ: E[∇²L_DiCE] = ∇²J, while ∇² of Σ log π · R misses the score-function term."""
     H, D = 8, 20000
@@ -173,9 +207,10 @@ def test_dice_hessian_estimates_the_exact_hessian_and_the_naive_surrogate_does_n
     exact = hvp(oracle.expected_return(theta).sum())
     batch = sampler.sample(theta)
     reward = batch["next", "reward"].reshape(batch.batch_size)
-    dice = hvp(dice_surrogate(loss.log_prob(batch, theta), reward, 0.99, baseline).sum())
-    naive = hvp(policy_gradient_surrogate(loss.log_prob(batch, theta), discounted_reward_to_go(reward, 0.99),
-                                          baseline).sum())
+    dice = hvp(dice_surrogate(loss.log_prob(batch, theta), reward, 0.99, baseline,
+                              observation=batch["observation"]).sum())
+    weights = policy_gradient_weights(reward, 0.99, baseline, observation=batch["observation"])
+    naive = hvp(policy_gradient_surrogate(loss.log_prob(batch, theta), weights).sum())
     assert cos(dice, exact) > 0.99
     if baseline == "none":   # with a baseline the missing term is smaller, but it is still missing
         assert cos(naive, exact) < 0.9
