@@ -65,6 +65,9 @@ class PolicyNetwork(nn.Module):
         obs_dim: input size (2 for (x, y)).
     """
 
+    #: applies task-stacked parameters itself (``make_actor`` does not wrap it in ``TaskVmap``)
+    task_batched = True
+
     def __init__(self, num_actions: int = 5, obs_scale: float = 5.0, hidden: int = 64, depth: int = 2,
                  activation: str = "tanh", obs_dim: int = 2):
         super().__init__()
@@ -135,6 +138,9 @@ class TabularSoftmaxNetwork(nn.Module):
         init_std: standard deviation of the initial logits (0: the uniform policy).
     """
 
+    #: applies task-stacked parameters itself (``make_actor`` does not wrap it in ``TaskVmap``)
+    task_batched = True
+
     def __init__(self, size: int = 5, num_actions: int = 5, init_std: float = 0.0):
         super().__init__()
         if size < 1 or size != int(size):
@@ -193,11 +199,11 @@ def _actor(net: nn.Module, num_actions: int, distribution: str, device) -> Proba
 
 def make_policy(num_actions: int = 5, obs_scale: float = 5.0, hidden: int = 64, depth: int = 2,
                 activation: str = "tanh", seed: int | None = None, distribution: str = "inverse_cdf",
-                device: str | torch.device | None = None) -> ProbabilisticActor:
+                device: str | torch.device | None = None, obs_dim: int = 2) -> ProbabilisticActor:
     """The paper's softmax MLP policy as a ``ProbabilisticActor`` (reads ``"observation"``, writes ``"action"``).
 
     Args:
-        num_actions, obs_scale, hidden, depth, activation: see :class:`PolicyNetwork`.
+        num_actions, obs_scale, hidden, depth, activation, obs_dim: see :class:`PolicyNetwork`.
         seed: if given, the initial weights are drawn from ``torch.manual_seed(seed)`` without
             disturbing the global generator's state afterwards.
         distribution: ``"inverse_cdf"`` (default) for :class:`~memrl_trl.modules.InverseCDFCategorical`, or
@@ -213,7 +219,7 @@ def make_policy(num_actions: int = 5, obs_scale: float = 5.0, hidden: int = 64, 
     >>> sorted(actor.out_keys)
     ['action', 'logits']
     """
-    net = _seeded(seed, lambda: PolicyNetwork(num_actions, obs_scale, hidden, depth, activation))
+    net = _seeded(seed, lambda: PolicyNetwork(num_actions, obs_scale, hidden, depth, activation, obs_dim))
     return _actor(net, num_actions, distribution, device)
 
 
