@@ -9,3 +9,4 @@ baseline: none         # "none" (paper), "leave_one_out" or "linear" (feature re
 gae_lambda: 1.0        # λ of GAE on the linear baseline (1: plain baseline; < 1 needs baseline: linear)
 meta_optimizer: null   # null: step 8 as written; or e.g. {_target_: torch.optim.Adam, _partial_: true}
 entropy_coeff: 0.0     # c: optional entropy bonus c·Ĥ in the inner objective (0: the paper's F̃ as written)
+normalize_advantages: false   # true: pytorch-maml-rl's normalised estimator (step sizes free of reward units)

@@ -67,6 +67,9 @@ class PolicyGradientMeta(MetaAlgorithm):
         lr_name: the config key of the step size, for error messages (Reptile's is ``epsilon``).
         gae_lambda: λ of GAE on the linear baseline's values (1: the plain baseline; < 1 needs
             ``baseline="linear"``).
+        normalize_advantages: standardise the estimator's per-step weights per task and average them over each
+            episode's steps (pytorch-maml-rl's loss, :func:`~memrl_trl.objectives.advantage_normalization`), so
+            that step sizes do not depend on the rewards' units; off (the paper's estimator) by default.
 
     FO-MAML and multi-task PG take exactly these arguments; MAML and Reptile add checks of their own.
     """
@@ -74,11 +77,12 @@ class PolicyGradientMeta(MetaAlgorithm):
     def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
                  gamma: float = 0.99, baseline: str = "none",
                  meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, lr_name: str = "alpha",
-                 gae_lambda: float = 1.0):
+                 gae_lambda: float = 1.0, normalize_advantages: bool = False):
         super().__init__(policy, meta_batch_size)
         if not alpha > 0:
             raise ValueError(f"algo.{lr_name} (the meta step size) must be > 0; got {alpha!r}.")
-        self.loss = PolicyGradientLoss(policy, gamma=gamma, baseline=baseline, gae_lambda=gae_lambda)
+        self.loss = PolicyGradientLoss(policy, gamma=gamma, baseline=baseline, gae_lambda=gae_lambda,
+                                       normalize_advantages=normalize_advantages)
         self.inner, self.alpha = inner, float(alpha)
         if meta_optimizer is not None:
             self.meta_optimizer = meta_optimizer(list(self.w.values(True, True)), lr=self.alpha)

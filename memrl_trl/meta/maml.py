@@ -44,7 +44,7 @@ from tensordict import TensorDict, TensorDictBase
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
 from memrl_trl.exact.oracle import is_exact
 from memrl_trl.meta.common import PolicyGradientMeta, like, per_task_norm
-from memrl_trl.objectives.policy_gradient import baseline_values, discounted_reward_to_go
+from memrl_trl.objectives.policy_gradient import advantage_normalization, baseline_values, discounted_reward_to_go
 
 __all__ = ["MAML", "dice_surrogate", "magic_box"]
 
@@ -55,7 +55,8 @@ def magic_box(x: torch.Tensor) -> torch.Tensor:
 
 
 def dice_surrogate(log_prob: torch.Tensor, reward: torch.Tensor, gamma: float, baseline: str = "none",
-                   valid: torch.Tensor | None = None, observation: torch.Tensor | None = None) -> torch.Tensor:
+                   valid: torch.Tensor | None = None, observation: torch.Tensor | None = None,
+                   normalize: bool = False) -> torch.Tensor:
     """Per-task DiCE objective for ``[*T, D, H]`` log-probs and rewards: ``[*T]``.
 
     mean over D of Σ_h 𝔐(Σ_{t≤h} log π_t) γ^h r_h  [+ Σ_h (1 - 𝔐(log π_h)) b^h with a baseline], where b^h is
@@ -63,6 +64,11 @@ def dice_surrogate(log_prob: torch.Tensor, reward: torch.Tensor, gamma: float, b
     other trajectories of the task (``"leave_one_out"``), or γ^h V_h of the linear feature baseline
     (``"linear"``, which needs ``observation``). ``valid`` (``[*T, D, H]``, :func:`valid_mask`) drops the steps
     after each trajectory's first done: their rewards count 0 and their log-probs are constants.
+
+    ``normalize``: with (m, c) of :func:`~memrl_trl.objectives.advantage_normalization` on the weights
+    ψ_h = R^h - b^h, each trajectory's objective is c·[Σ_h 𝔐(Σ_{t≤h} log π_t) γ^h r_h + Σ_h (1 - 𝔐(log π_h))(b^h + m)]:
+    its gradient is Σ_h ∇log π_h (ψ_h - m)·c, the normalised estimator, and its Hessian is the DiCE Hessian
+    scaled by the (detached) c.
     """
     if valid is not None:
         log_prob = torch.where(valid, log_prob, 0)
@@ -70,8 +76,19 @@ def dice_surrogate(log_prob: torch.Tensor, reward: torch.Tensor, gamma: float, b
     disc = gamma ** torch.arange(reward.shape[-1], dtype=reward.dtype, device=reward.device)
     value = (magic_box(log_prob.cumsum(-1)) * (disc * reward).detach()).sum(-1)
     b = baseline_values(reward.detach(), gamma, baseline, valid=valid, observation=observation)
+    if normalize:
+        R = discounted_reward_to_go(reward.detach(), gamma)
+        psi = R if b is None else R - b
+        if valid is not None:
+            psi = torch.where(valid, psi, 0)
+        m, c = advantage_normalization(psi, valid)
+        b = m.expand_as(R) if b is None else b + m
+        if valid is not None:
+            b = torch.where(valid, b, 0)
     if b is not None:
         value = value + ((1.0 - magic_box(log_prob)) * b).sum(-1)
+    if normalize:
+        value = value * c.squeeze(-1)
     return value.mean(-1)
 
 
@@ -94,6 +111,9 @@ class MAML(PolicyGradientMeta):
         meta_optimizer: ``None`` for w ← w + α ∇_w J, or a ``torch.optim`` class / partial.
         gae_lambda: must be 1: the DiCE surrogate takes a baseline, not GAE advantages (the argument exists so
             that every algorithm's config has the same keys).
+        normalize_advantages: pytorch-maml-rl's normalisation of the inner estimator, entering the DiCE surrogate
+            as a detached scale and a constant baseline (:func:`dice_surrogate`), so that its first derivative is
+            the normalised estimator of the other algorithms and its Hessian keeps the score-function term.
 
     ``adapt`` (evaluation) runs the same K plain-PG steps without keeping the graph.
     """
@@ -102,7 +122,8 @@ class MAML(PolicyGradientMeta):
 
     def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
                  gamma: float = 0.99, baseline: str = "none",
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, gae_lambda: float = 1.0):
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, gae_lambda: float = 1.0,
+                 normalize_advantages: bool = False):
         if gae_lambda != 1.0:
             raise ValueError(f"MAML's DiCE surrogate takes a baseline, not GAE advantages; set algo.gae_lambda=1 "
                              f"(got {gae_lambda!r}).")
@@ -112,8 +133,8 @@ class MAML(PolicyGradientMeta):
                 "optimizer: null (use inner=sgd); FO-MAML and Reptile accept any inner optimizer."
             )
         super().__init__(policy, inner, meta_batch_size=meta_batch_size, gamma=gamma, baseline=baseline,
-                         alpha=alpha, meta_optimizer=meta_optimizer)
-        self.gamma, self.baseline = float(gamma), baseline
+                         alpha=alpha, meta_optimizer=meta_optimizer, normalize_advantages=normalize_advantages)
+        self.gamma, self.baseline, self.normalize_advantages = float(gamma), baseline, bool(normalize_advantages)
 
     def inner_objective(self, source, theta: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
         """(per-task value ``[B]`` whose derivatives estimate those of J_i, detached diagnostics).
@@ -126,7 +147,7 @@ class MAML(PolicyGradientMeta):
         batch = source.sample(theta)
         reward, valid = self.loss.rewards(batch)            # zero after each trajectory's first done
         value = dice_surrogate(self.loss.log_prob(batch, theta), reward, self.gamma, self.baseline, valid=valid,
-                               observation=self.loss.observation(batch))
+                               observation=self.loss.observation(batch), normalize=self.normalize_advantages)
         ret = discounted_reward_to_go(reward, self.gamma)[..., 0].mean(-1)
         diag = TensorDict(objective=value.detach(), **{"return": ret}, return_mean=ret.mean(),
                           batch_size=[])

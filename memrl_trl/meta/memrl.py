@@ -46,6 +46,9 @@ class MEMRL(MetaAlgorithm):
             (:class:`~memrl_trl.objectives.MoreauProximalLoss`); 0 (the paper) leaves F̃ as written.
         gae_lambda: λ of GAE on the linear baseline's values in the inner estimator (1: the plain baseline;
             < 1 needs ``baseline="linear"`` and trades a bias for a lower variance).
+        normalize_advantages: standardise the estimator's per-step weights per task and average them over each
+            episode's steps (pytorch-maml-rl's loss, :func:`~memrl_trl.objectives.advantage_normalization`), so
+            that step sizes do not depend on the rewards' units; off (the paper's estimator) by default.
     """
 
     name = "memrl"
@@ -53,7 +56,7 @@ class MEMRL(MetaAlgorithm):
     def __init__(self, policy, inner: ProximalAscent, lam: float = 2.0, alpha: float = 0.1,
                  meta_batch_size: int = 2, gamma: float = 0.99, baseline: str = "none",
                  meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, entropy_coeff: float = 0.0,
-                 gae_lambda: float = 1.0):
+                 gae_lambda: float = 1.0, normalize_advantages: bool = False):
         super().__init__(policy, meta_batch_size)
         if not alpha > 0:
             raise ValueError(f"algo.alpha (the meta step size α) must be > 0; got {alpha!r}.")
@@ -63,7 +66,7 @@ class MEMRL(MetaAlgorithm):
                 f"average; got α={alpha}, λ={lam} (αλ={alpha * lam:g}). Lower algo.alpha to at most {1 / lam:g}."
             )
         self.loss = MoreauProximalLoss(policy, lam=lam, gamma=gamma, baseline=baseline, entropy_coeff=entropy_coeff,
-                                       gae_lambda=gae_lambda)
+                                       gae_lambda=gae_lambda, normalize_advantages=normalize_advantages)
         self.inner, self.lam, self.alpha = inner, float(lam), float(alpha)
         if meta_optimizer is not None:
             self.meta_optimizer = meta_optimizer(list(self.w.values(True, True)), lr=self.alpha)

@@ -36,18 +36,23 @@ class Reptile(PolicyGradientMeta):
             receives -(mean θ̃ - w) as w's gradient (Nichol et al. also use Adam this way).
         gae_lambda: λ of GAE on the linear baseline's values (1: the plain baseline; < 1 needs
             ``baseline="linear"``).
+        normalize_advantages: standardise the estimator's per-step weights per task and average them over each
+            episode's steps (pytorch-maml-rl's loss, :func:`~memrl_trl.objectives.advantage_normalization`), so
+            that step sizes do not depend on the rewards' units; off (the paper's estimator) by default.
     """
 
     name = "reptile"
 
     def __init__(self, policy, inner: ProximalAscent, epsilon: float = 0.2, meta_batch_size: int = 2,
                  gamma: float = 0.99, baseline: str = "none",
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, gae_lambda: float = 1.0):
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, gae_lambda: float = 1.0,
+                 normalize_advantages: bool = False):
         if meta_optimizer is None and not 0 < epsilon <= 1:
             raise ValueError(f"algo.epsilon (Reptile's ε) must be in (0, 1] so that w moves towards mean θ̃ "
                              f"without overshooting; got {epsilon!r}.")
         super().__init__(policy, inner, meta_batch_size=meta_batch_size, gamma=gamma, baseline=baseline,
-                         alpha=epsilon, meta_optimizer=meta_optimizer, lr_name="epsilon", gae_lambda=gae_lambda)
+                         alpha=epsilon, meta_optimizer=meta_optimizer, lr_name="epsilon", gae_lambda=gae_lambda,
+                         normalize_advantages=normalize_advantages)
         self.epsilon = float(epsilon)
 
     def step(self, sampler) -> MetaStep:

@@ -10,6 +10,7 @@ from memrl_trl.objectives.moreau import MoreauProximalLoss, envelope_gradient, s
 from memrl_trl.objectives.policy_gradient import (
     BASELINES,
     PolicyGradientLoss,
+    advantage_normalization,
     baseline_values,
     discounted_reward_to_go,
     distribution_class,
@@ -20,7 +21,7 @@ from memrl_trl.objectives.policy_gradient import (
     valid_mask,
 )
 
-__all__ = ["BASELINES", "MoreauProximalLoss", "PolicyGradientLoss", "baseline_values", "discounted_reward_to_go",
-           "distribution_class", "envelope_gradient", "gae_advantages", "linear_baseline_features",
-           "linear_feature_values", "masked_rewards", "policy_gradient_surrogate", "policy_gradient_weights",
-           "returns_to_go", "sampled_return", "squared_distance", "valid_mask"]
+__all__ = ["BASELINES", "MoreauProximalLoss", "PolicyGradientLoss", "advantage_normalization", "baseline_values",
+           "discounted_reward_to_go", "distribution_class", "envelope_gradient", "gae_advantages",
+           "linear_baseline_features", "linear_feature_values", "masked_rewards", "policy_gradient_surrogate",
+           "policy_gradient_weights", "returns_to_go", "sampled_return", "squared_distance", "valid_mask"]

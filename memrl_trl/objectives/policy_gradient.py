@@ -51,8 +51,9 @@ from torchrl.objectives import LossModule
 
 from memrl_trl.objectives.baselines import gae_advantages, linear_feature_values, returns_to_go
 
-__all__ = ["BASELINES", "PolicyGradientLoss", "baseline_values", "discounted_reward_to_go", "distribution_class",
-           "masked_rewards", "policy_gradient_surrogate", "policy_gradient_weights", "sampled_return", "valid_mask"]
+__all__ = ["BASELINES", "PolicyGradientLoss", "advantage_normalization", "baseline_values",
+           "discounted_reward_to_go", "distribution_class", "masked_rewards", "policy_gradient_surrogate",
+           "policy_gradient_weights", "sampled_return", "valid_mask"]
 
 BASELINES = ("none", "leave_one_out", "linear")
 
@@ -183,6 +184,27 @@ def policy_gradient_weights(reward: torch.Tensor, gamma: float, baseline: str = 
     return psi if valid is None else torch.where(valid, psi, 0)
 
 
+def advantage_normalization(weights: torch.Tensor, valid: torch.Tensor | None = None,
+                            eps: float = 1e-8) -> tuple[torch.Tensor, torch.Tensor]:
+    """(shift m ``[*T, 1, 1]``, scale c ``[*T, D, 1]``) such that (ψ - m)·c is pytorch-maml-rl's normalised weight.
+
+    pytorch-maml-rl (and ProMP, garage) standardise the advantages over the valid steps of each task's batch
+    (mean 0, std 1) and average the per-step terms over each episode's steps, then over episodes. Here that is
+    ψ̂_h = (ψ_h - m) / (σ + eps) / L_j, with m and σ the mean and standard deviation of ψ over the task's valid
+    steps and L_j the number of valid steps of trajectory j, so that the surrogate mean_D Σ_h log π_h ψ̂_h is
+    theirs. Its gradient is free of the rewards' units (a step size means the same on every task and at every
+    stage of training), at the price of a small bias (m, σ and L_j come from the same batch); the paper's
+    estimator (eq. 8-9) is the default, ``normalize_advantages=False``.
+    """
+    w = weights.detach()
+    mask = torch.ones_like(w, dtype=torch.bool) if valid is None else valid
+    n = mask.sum((-2, -1), keepdim=True).clamp_min(1)
+    m = torch.where(mask, w, 0).sum((-2, -1), keepdim=True) / n
+    var = torch.where(mask, (w - m) ** 2, 0).sum((-2, -1), keepdim=True) / (n - 1).clamp_min(1)
+    lengths = mask.sum(-1, keepdim=True).clamp_min(1)
+    return m, 1.0 / ((var.sqrt() + eps) * lengths)
+
+
 def policy_gradient_surrogate(log_prob: torch.Tensor, reward_to_go: torch.Tensor, baseline: str = "none",
                               valid: torch.Tensor | None = None) -> torch.Tensor:
     """Per-task surrogate whose gradient is ∇J̃ (eq. 9): mean over D of Σ_{valid h} log π(a_h|s_h) (R^h - b^h).
@@ -256,6 +278,9 @@ class PolicyGradientLoss(LossModule):
         entropy_coeff: c ≥ 0, weight of the optional entropy bonus (0: the paper's estimator alone).
         gae_lambda: λ ∈ [0, 1] of GAE on the linear baseline's values; 1 (the default) is the plain baseline, and
             λ < 1 needs ``baseline="linear"``.
+        normalize_advantages: standardise the per-step weights per task and average them over each episode's
+            steps, as pytorch-maml-rl's loss does (:func:`advantage_normalization`); off by default (the paper's
+            estimator). It makes step sizes independent of the rewards' units.
 
     Every per-step quantity counts only the steps up to and including each trajectory's first done
     (``("next", "done")``; all steps when absent). Multi-dimensional log-probs and entropies are summed over
@@ -300,7 +325,7 @@ class PolicyGradientLoss(LossModule):
     target_actor_network_params: TensorDictBase
 
     def __init__(self, actor_network: TensorDictModule, gamma: float = 0.99, baseline: str = "none",
-                 entropy_coeff: float = 0.0, gae_lambda: float = 1.0):
+                 entropy_coeff: float = 0.0, gae_lambda: float = 1.0, normalize_advantages: bool = False):
         super().__init__()
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1]; got {gamma}.")
@@ -319,7 +344,7 @@ class PolicyGradientLoss(LossModule):
             )
         self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
         self.gamma, self.baseline, self.entropy_coeff = float(gamma), baseline, float(entropy_coeff)
-        self.gae_lambda = float(gae_lambda)
+        self.gae_lambda, self.normalize_advantages = float(gae_lambda), bool(normalize_advantages)
         self._set_in_keys()
 
     def _set_in_keys(self) -> None:
@@ -393,6 +418,11 @@ class PolicyGradientLoss(LossModule):
         weights = policy_gradient_weights(reward, self.gamma, self.baseline, valid=valid,
                                           observation=self.observation(tensordict), gae_lambda=self.gae_lambda,
                                           reward_to_go=R)
+        if self.normalize_advantages:
+            m, c = advantage_normalization(weights, valid)
+            weights = (weights - m) * c
+            if valid is not None:
+                weights = torch.where(valid, weights, 0)
         dist = self.dist(tensordict, params)
         surrogate = policy_gradient_surrogate(self._log_prob(dist, tensordict), weights, "none", valid)
         ret = R[..., 0].mean(-1).detach()
