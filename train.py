@@ -9,8 +9,8 @@ from memrl_trl.trainer import train
 @hydra.main(config_path="conf", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> float:
     summary = train(cfg)
-    # returned so that Hydra sweepers (e.g. Optuna) can optimise it
-    return summary["normalized_adapted_return_mean"]
+    # returned so that Hydra sweepers (e.g. Optuna) can optimise it: the evaluator's headline mean over tasks
+    return summary[summary["headline_metric"]]
 
 
 if __name__ == "__main__":

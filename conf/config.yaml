@@ -6,18 +6,21 @@ defaults:
   - policy: mlp
   - algo: memrl
   - inner: sgd
+  - evaluator: exact
   - logger: csv
   - _self_
-  - experiment: paper   # a preset of values; it is applied last, so it overrides the group defaults above
+  - experiment: null    # a preset (experiment=paper|tuned|point_nav|...); the group defaults above are already
+                        # the paper's values, so the default run is the paper's experiment
+  - optional per_algo@_global_: ${experiment}/${algo}  # a preset's values for one algorithm (per_algo/<preset>/)
 
 seed: 0
 gamma: 0.99                # discount γ of every task's return J_i
 iterations: 120            # meta-iterations T (the paper's Figure 1 shows t = 120)
-eval_interval: 10          # exact evaluation on the evaluation goals every N iterations (and at t = 0 and T)
+eval_interval: 10          # evaluation on the evaluation tasks every N iterations (and at t = 0 and T)
 checkpoint_interval: 10    # checkpoints/last.pt every N iterations (and at the end, and on Ctrl-C)
 resume: true               # a run dir that holds a checkpoint continues from it
 progress: true             # tqdm progress bar on stderr
-exact: false               # true: inner and outer gradients from the exact DP objective J_i (tabular envs)
+exact: false               # true: inner and outer gradients from the exact DP objective J_i (tabular families)
                            # instead of sampled trajectories, to compare algorithms free of sampling noise
 device: cpu                # cpu or cuda[:i]: env, policy, batches and inner updates all live there
 sampler_backend: collector # collector (TorchRL Collector) or direct: the same batches from the same seeds,

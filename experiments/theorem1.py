@@ -77,7 +77,7 @@ def run_one(T: int, nu: float, lam: float, smoothness: float, seed: int, probes:
     cfg = compose(overrides(T, nu, lam, smoothness, seed, eta))
     parts = build(cfg)
     algo, oracle, probe = parts["algo"], parts["train_sampler"], parts["eval_sampler"]
-    probe.set_tasks(parts["eval_goals"])
+    probe.set_tasks(parts["eval_tasks"])
     at = sorted({round(j * T / probes) for j in range(probes)}) if T > probes else list(range(T))
     probe_t = set(at)
     curvature_at = {at[-1 - j * len(at) // (2 * curvature_points)] for j in range(curvature_points)}
@@ -211,7 +211,8 @@ def main(argv=None) -> dict:
     from memrl_trl.trainer import build
 
     parts = build(compose(overrides(args.T[0], 0.0, args.lam, args.smoothness, args.seeds[0], args.eta)))
-    j_star = float(parts["tabular"].optimal_return(parts["eval_goals"]).mean())
+    tabular = parts["eval_env"].exact_model(parts["evaluator"].gamma)
+    j_star = float(tabular.optimal_return(parts["eval_tasks"]["goal"]).mean())
     bound = 2 * (j_star - runs[0]["V"][0])
     RESULTS.mkdir(parents=True, exist_ok=True)
     plot(series, RESULTS / f"{name}.png", args.lam, bound)

@@ -3,10 +3,11 @@
 Loads ``RUN_DIR/checkpoints/last.pt`` (the run's resolved ``config`` and the algorithm state with ``w``),
 rebuilds the run's components, and measures how well the algorithm's own adaptation (for MEMRL, the inner
 solver of Algorithm 1, step 6, anchored at the starting point) turns a starting point into a policy for
-each goal of a task set: the exact normalized return J_i(θ_i^k) / J*_i after k = 0, 1, ..., ``max_steps``
-inner steps (k = 0 is the starting point itself; k = K is what training used; k > K shows what further
-steps give). Every point is exact (DP); only the adaptation itself samples trajectories, so the curve is
-averaged over ``repeats`` independent adaptations.
+each task of a task set: the return after k = 0, 1, ..., ``max_steps`` inner steps (k = 0 is the starting point
+itself; k = K is what training used; k > K shows what further steps give), averaged over ``repeats``
+independent adaptations. The run's evaluator scores the points (``eval.evaluator`` picks another): ``exact``
+gives the exact normalized return J_i(θ_i^k) / J*_i (tabular families; only the adaptation samples), ``sampled``
+the discounted and undiscounted returns of fresh episodes, with 95% confidence intervals over the repeats.
 
 Overrides:
 
@@ -16,7 +17,9 @@ Overrides:
 * evaluation options under ``eval.``:
 
   ``eval.max_steps`` (default 2K), ``eval.repeats`` (3), ``eval.goals`` (``eval``: the task sampler's evaluation
-  goals, the held-out goals of ``tasks=uniform``; or ``train``), ``eval.init`` (``run``: the checkpoint's w;
+  tasks, e.g. the held-out goals of ``tasks=uniform``; or ``train``: its finite training pool),
+  ``eval.evaluator`` (``exact`` or ``sampled``; default: the run's), ``eval.episodes`` (sampled: fresh episodes
+  per task and point; default: the env's D), ``eval.init`` (``run``: the checkpoint's w;
   ``random``: a fresh initialisation of the same policy, one per repeat; or another run directory, whose w is
   adapted by this run's algorithm), ``eval.seed`` (the run's seed), ``eval.out`` (``RUN_DIR/eval``),
   ``eval.name`` (``adaptation_curve``).
@@ -32,19 +35,17 @@ import json
 import logging
 import os
 import sys
-from contextlib import contextmanager
 from pathlib import Path
 
 import torch
-from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.checkpoint import load_checkpoint
-from memrl_trl.envs.grid_navigation import ACTIONS
-from memrl_trl.exact.oracle import ExactOracle, is_exact
-from memrl_trl.exact.tabular import TabularGrid
+from memrl_trl.envs.family import as_tasks, flat_task_fields
+from memrl_trl.evaluation import record_iterates
+from memrl_trl.stats import mean_ci95
 
 __all__ = ["adaptation_curve", "evaluate_run", "load_run", "load_w", "main", "parse_overrides", "random_init"]
 
@@ -52,48 +53,26 @@ log = logging.getLogger(__name__)
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 EVAL_DEFAULTS = {"max_steps": None, "repeats": 3, "goals": "eval", "init": "run", "seed": None, "out": None,
-                 "name": "adaptation_curve"}
+                 "name": "adaptation_curve", "evaluator": None, "episodes": None}
 
 
-@contextmanager
-def _recording(source, record):
-    """Call ``record(params)`` every time an algorithm draws its objective at ``params`` from ``source``.
-
-    Every adaptation in this library evaluates its objective once per inner step, at θ^k, through
-    ``source.sample(θ^k)`` (sampled) or ``source.objective(θ^k)`` (``exact=true``), so the calls enumerate
-    the iterates θ^0 = w, θ^1, ... in order. Wrapping the bound method on the instance keeps ``source``'s type,
-    which the algorithms check (``is_exact``).
-    """
-    name = "objective" if is_exact(source) else "sample"
-    original = getattr(source, name)
-
-    def wrapped(params=None, *args, **kwargs):
-        if params is not None:
-            record(params.detach())
-        return original(params, *args, **kwargs)
-
-    setattr(source, name, wrapped)
-    try:
-        yield
-    finally:
-        delattr(source, name)
-
-
-def adaptation_curve(algo, source, tabular: TabularGrid, goals: torch.Tensor, max_steps: int) -> torch.Tensor:
+def adaptation_curve(algo, source, tabular, goals, max_steps: int) -> torch.Tensor:
     """Exact normalized returns J_i(θ_i^k) / J*_i along one adaptation of ``algo`` from its current w.
 
     Args:
         algo: a :class:`~memrl_trl.meta.MetaAlgorithm` (its ``adapt`` is the adaptation measured).
         source: a sampler (or exact oracle) with ``len(goals)`` tasks.
-        tabular: the tabular model of the env, for exact J and J*.
-        goals: ``[N, 2]`` goals.
+        tabular: the tabular model of the env (the env's ``exact_model``), for exact J and J*.
+        goals: ``[N, 2]`` goals (or task parameters ``{"goal": [N, 2]}``).
         max_steps: the last k of the curve.
 
     Returns:
         ``[max_steps + 1, N]``: row k holds every goal's normalized return after k inner steps. A task that
         stops early (the ν rule) keeps its last value.
     """
-    source.set_tasks(goals)
+    tasks = as_tasks(goals)
+    goals = tasks["goal"]
+    source.set_tasks(tasks)
     j_star = tabular.optimal_return(goals)
     rows: list[torch.Tensor] = []
 
@@ -101,7 +80,7 @@ def adaptation_curve(algo, source, tabular: TabularGrid, goals: torch.Tensor, ma
         with torch.no_grad():
             return tabular.expected_return(tabular.policy_probs(algo.policy, params), goals) / j_star
 
-    with _recording(source, lambda p: rows.append(exact(p))):
+    with record_iterates(source, lambda p: rows.append(exact(p))):
         result = algo.adapt(source, steps=max_steps)
     rows = rows[:max_steps]            # θ^0 .. θ^{K'-1}: the points where the objective was drawn
     rows.append(exact(result.theta))   # θ^{K'}
@@ -125,13 +104,15 @@ def parse_overrides(overrides: list[str]) -> tuple[list[str], dict]:
             opts[name] = value
         else:
             run.append(item)
-    for name in ("max_steps", "repeats", "seed"):
+    for name in ("max_steps", "repeats", "seed", "episodes"):
         if opts[name] is not None:
             opts[name] = int(opts[name])
     if opts["repeats"] < 1:
         raise ValueError(f"eval.repeats must be >= 1; got {opts['repeats']}.")
     if opts["goals"] not in ("eval", "train"):
         raise ValueError(f"eval.goals must be 'eval' or 'train'; got {opts['goals']!r}.")
+    if opts["evaluator"] not in (None, "exact", "sampled"):
+        raise ValueError(f"eval.evaluator must be 'exact' or 'sampled'; got {opts['evaluator']!r}.")
     return run, opts
 
 
@@ -189,18 +170,41 @@ def load_w(algo, w: TensorDictBase) -> None:
 
 def random_init(cfg: DictConfig, env, seed: int) -> TensorDictBase:
     """A fresh initialisation of the run's policy (``eval.init=random``), drawn from ``seed``."""
-    fresh = instantiate(cfg.policy, num_actions=len(ACTIONS), obs_scale=float(env.size), seed=seed,
-                        device=str(env.device))
-    return TensorDict.from_module(fresh).data
+    from memrl_trl.trainer import build_policy
+
+    return TensorDict.from_module(build_policy(cfg, env, seed)).data
+
+
+def _aggregate(curves: torch.Tensor, metric: str) -> dict:
+    """Means, spreads and CIs of curves ``[repeats, k, N]`` of one metric, under ``<metric>_*`` keys."""
+    per_goal = curves.mean(0)                          # [k, N]
+    mean_over_goals = curves.mean(-1)                  # [repeats, k]
+    R = curves.shape[0]
+    cis = [list(mean_ci95(mean_over_goals[:, k].tolist())[1:]) for k in range(curves.shape[1])]
+    return {
+        f"{metric}_mean": mean_over_goals.mean(0).tolist(),
+        f"{metric}_std_over_repeats": (mean_over_goals.std(0) if R > 1 else torch.zeros(curves.shape[1])).tolist(),
+        f"{metric}_ci95_over_repeats": [[c[0] for c in cis], [c[1] for c in cis]],
+        f"{metric}_min_over_goals": per_goal.min(-1).values.tolist(),
+        f"{metric}_per_goal": per_goal.T.tolist(),                           # [N][k]
+        f"{metric}_per_repeat": mean_over_goals.tolist(),                    # [repeats][k]
+        f"{metric}_per_repeat_per_goal": curves.transpose(1, 2).tolist(),   # [repeats][N][k]
+    }
 
 
 def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
     """Adaptation curves of the run in ``run_dir``; writes JSON and a figure (see the module docstring)."""
+    from hydra.utils import instantiate
+
     from memrl_trl.plotting import plot_adaptation_curves
     from memrl_trl.trainer import build
 
     run_overrides, opts = parse_overrides(list(overrides))
+    if opts["evaluator"] is not None:
+        run_overrides.append(f"evaluator={opts['evaluator']}")
     cfg, state = load_run(run_dir, run_overrides)
+    if "evaluator" not in cfg:      # a run from before evaluators were configurable: exact, as it was then
+        cfg.evaluator = OmegaConf.load(CONF_DIR / "evaluator" / "exact.yaml")
     seed = int(cfg.seed if opts["seed"] is None else opts["seed"])
     parts = build(cfg)
     algo, policy, tasks = parts["algo"], parts["policy"], parts["tasks"]
@@ -210,7 +214,13 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
     max_steps = 2 * K if opts["max_steps"] is None else opts["max_steps"]
     if max_steps < 1:
         raise ValueError(f"eval.max_steps must be >= 1; got {max_steps}.")
-    goals = tasks.eval_goals() if opts["goals"] == "eval" else tasks.train_goals.clone()
+    if opts["goals"] == "eval":
+        goals = tasks.eval_tasks()
+    elif tasks.train_tasks is None:
+        raise ValueError("eval.goals=train needs a finite pool of training tasks; this run's task sampler draws "
+                         "fresh tasks every meta-batch (set tasks.num_train_tasks, or use eval.goals=eval).")
+    else:
+        goals = tasks.train_tasks.clone()
 
     init = str(opts["init"])
     if init == "run":
@@ -221,51 +231,54 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
         _, other = load_run(init)
         w0 = other["algo"]["w"]
 
-    env = instantiate(cfg.env)(num_tasks=len(goals), goals=goals, seed=seed + 2)
+    env = instantiate(cfg.env)(num_tasks=len(goals), seed=seed + 2)
+    env.set_task(goals)
     source = TrajectorySampler(env, policy, backend=cfg.get("sampler_backend", "collector"))
-    tabular = TabularGrid.from_env(env, gamma=cfg.gamma)
     if cfg.get("exact", False):
-        source = ExactOracle(tabular, policy, source)
-    curves = []
+        source = env.exact_model(cfg.gamma).oracle(policy, source)
+    kwargs = {"episodes": opts["episodes"]} if opts["episodes"] is not None else {}
+    evaluator = instantiate(cfg.evaluator, curve=True, **kwargs)(env=env, policy=policy, gamma=cfg.gamma, seed=seed)
+    metrics = [m for m in ("normalized_return", "sampled_return", "sampled_undiscounted_return")]
+    rows: dict[str, list[torch.Tensor]] = {}
     try:
         for r in range(opts["repeats"]):
             torch.manual_seed(seed + 1000 * r)
             load_w(algo, random_init(cfg, env, seed + 1 + r) if w0 is None else w0)
-            curves.append(adaptation_curve(algo, source, tabular, goals, max_steps))
+            entry = evaluator(algo, source, goals, iteration=0, steps=max_steps, repeats=1)
+            for m in metrics:
+                if m in entry["curve"]:
+                    rows.setdefault(m, []).append(torch.tensor(entry["curve"][m]))       # [k, N]
     finally:
         source.close()
-    curves = torch.stack(curves)                       # [repeats, k, N]
-    per_goal = curves.mean(0)                          # [k, N]
-    mean_over_goals = curves.mean(-1)                  # [repeats, k]
+    fields = flat_task_fields(goals)
     result = {
         "run_dir": str(run_dir),
         "algo": algo.name,
+        "evaluator": evaluator.name,
         "init": init,
         "goals_set": opts["goals"],
-        "goals": goals.int().tolist(),
-        "optimal_return": tabular.optimal_return(goals).tolist(),
+        "tasks": fields,
+        "goals": next(iter(fields.values())),
         "K": K,
         "steps": list(range(max_steps + 1)),
         "repeats": opts["repeats"],
         "seed": seed,
-        "normalized_return_mean": mean_over_goals.mean(0).tolist(),
-        "normalized_return_std_over_repeats": (mean_over_goals.std(0) if opts["repeats"] > 1
-                                               else torch.zeros(max_steps + 1)).tolist(),
-        "normalized_return_min_over_goals": per_goal.min(-1).values.tolist(),
-        "normalized_return_per_goal": per_goal.T.tolist(),             # [N][k]
-        "normalized_return_per_repeat": mean_over_goals.tolist(),      # [repeats][k]
-        "normalized_return_per_repeat_per_goal": curves.transpose(1, 2).tolist(),   # [repeats][N][k]
         "overrides": list(overrides),
     }
+    if evaluator.name == "exact":
+        result["optimal_return"] = evaluator.tabular.optimal_return(goals["goal"]).tolist()
+    for m, curves in rows.items():
+        result.update(_aggregate(torch.stack(curves), m))
+    metric = "normalized_return" if "normalized_return" in rows else "sampled_undiscounted_return"
     out = Path(opts["out"]) if opts["out"] else Path(run_dir) / "eval"
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{opts['name']}.json").write_text(json.dumps(result, indent=2))
     plot_adaptation_curves({f"{algo.name} from {init}": result}, out / f"{opts['name']}.png", K=K,
-                           title=f"adaptation on {opts['goals']} goals ({len(goals)})")
-    log.info("adaptation curve of %s from %s: normalized return %.3f at k=0, %.3f at k=K=%d, %.3f at k=%d; "
-             "written to %s", run_dir, init, result["normalized_return_mean"][0],
-             result["normalized_return_mean"][min(K, max_steps)], K, result["normalized_return_mean"][-1],
-             max_steps, out / f"{opts['name']}.json")
+                           title=f"adaptation on {opts['goals']} tasks ({len(goals)})", metric=metric)
+    curve = result[f"{metric}_mean"]
+    log.info("adaptation curve of %s from %s: %s %.3f at k=0, %.3f at k=K=%d, %.3f at k=%d; written to %s",
+             run_dir, init, metric, curve[0], curve[min(K, max_steps)], K, curve[-1], max_steps,
+             out / f"{opts['name']}.json")
     return result
 
 

@@ -1,13 +1,16 @@
-"""The meta-training loop: build the components from a Hydra config, train, evaluate exactly, write the run.
+"""The meta-training loop: build the components from a Hydra config, train, evaluate, write the run.
 
-``train(cfg)`` is what ``train.py`` calls and what tests and notebooks import. A run directory receives
-``summary.json`` (the contract in DESIGN.md), the scalar metrics through TorchRL's ``CSVLogger``
-(``metrics/scalars/...``), ``figures/*.png`` and ``checkpoints/last.pt``. Starting again with the same run
-directory resumes from the checkpoint; a resumed run ends with the same w as an uninterrupted one.
+``train(cfg)`` is what ``train.py`` calls and what tests and notebooks import. It knows no task family: the env,
+the task sampler, the policy, the algorithm and the evaluator come from the config, and what a family offers
+beyond the contract of :mod:`memrl_trl.envs.family` (an exact model, its own figures) is reached through the env.
+A run directory receives ``summary.json``, the scalar metrics through TorchRL's loggers (``metrics/...``),
+``figures/*.png``, ``eval_history.json`` and ``checkpoints/last.pt``. Starting again with the same run directory
+resumes from the checkpoint; a resumed run ends with the same w as an uninterrupted one.
 """
 
 from __future__ import annotations
 
+import inspect
 import json
 import logging
 import os
@@ -16,20 +19,17 @@ from pathlib import Path
 
 import torch
 from hydra.errors import InstantiationException
-from hydra.utils import instantiate
+from hydra.utils import get_method, instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.checkpoint import load_checkpoint, save_checkpoint
-from memrl_trl.envs.grid_navigation import ACTIONS
-from memrl_trl.evaluation import evaluate
-from memrl_trl.exact.oracle import ExactOracle
-from memrl_trl.exact.tabular import TabularGrid
+from memrl_trl.envs.family import env_facts, random_generators, task_index
 from memrl_trl.objectives.policy_gradient import sampled_return
-from memrl_trl.plotting import plot_navigation, plot_reward_curves
+from memrl_trl.plotting import plot_inner_step_curves, plot_learning_curve
 
-__all__ = ["train", "build"]
+__all__ = ["train", "build", "build_policy"]
 
 log = logging.getLogger(__name__)
 
@@ -75,11 +75,45 @@ def _check_device(cfg: DictConfig) -> None:
                          f"(torch {torch.__version__}); run with device=cpu or install a CUDA build of torch.")
 
 
+def build_policy(cfg: DictConfig, env, seed: int):
+    """The policy of ``cfg.policy`` for ``env``: its ``???`` keys filled from the env's specs (``obs_dim``,
+    ``obs_scale``, ``num_actions`` or ``action_dim``/``action_low``/``action_high``, see
+    :func:`~memrl_trl.envs.family.env_facts`), its initial weights drawn from ``seed`` without disturbing the
+    global generator, on the env's device."""
+    node = cfg.policy
+    facts = env_facts(env)
+    fill = {}
+    for key in node:
+        if not OmegaConf.is_missing(node, key):
+            continue
+        if key not in facts:
+            offered = sorted(k for k in facts if not k.endswith("_spec"))
+            hint = (" The env's actions are continuous: choose a policy for them, e.g. policy=gaussian_mlp."
+                    if key == "num_actions" and "action_dim" in facts else
+                    " The env's actions are discrete: choose a policy for them, e.g. policy=mlp."
+                    if key == "action_dim" and "num_actions" in facts else "")
+            raise ValueError(f"policy.{key} is ??? (filled from the env's specs), but {type(env).__name__}'s specs "
+                             f"give only {offered}; set policy.{key} yourself.{hint}")
+        fill[key] = facts[key]
+    try:
+        accepted = inspect.signature(get_method(node._target_)).parameters
+    except (AttributeError, ValueError, TypeError):
+        accepted = {}
+    device = str(env.device)
+    for key, value in (("seed", int(seed)), ("device", device)):
+        if key in accepted and key not in node:
+            fill[key] = value
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(seed))
+        policy = _instantiate(node, **fill)
+    return policy.to(device)
+
+
 def build(cfg: DictConfig) -> dict:
     """Instantiate every component of a run from ``cfg`` (raises on bad input before anything runs).
 
-    Returns a dict with ``tasks``, ``train_env``, ``eval_env``, ``policy``, ``algo``, ``tabular``,
-    ``train_sampler``, ``eval_sampler``, ``eval_goals`` and ``task_rng``.
+    Returns a dict with ``tasks`` (the task sampler), ``eval_tasks``, ``train_env``, ``eval_env``, ``policy``,
+    ``algo``, ``evaluator``, ``train_sampler``, ``eval_sampler`` and ``task_rng``.
     """
     _check_run_config(cfg)
     _check_device(cfg)
@@ -88,32 +122,43 @@ def build(cfg: DictConfig) -> dict:
     torch.manual_seed(cfg.seed)
     tasks = _instantiate(cfg.tasks)
     make_env = _instantiate(cfg.env)
-    eval_goals = tasks.eval_goals()
-    train_env = make_env(num_tasks=cfg.algo.meta_batch_size, seed=cfg.seed)
-    eval_env = make_env(num_tasks=len(eval_goals), goals=eval_goals, seed=cfg.seed + 1)
-    # the policy lives where the env does (env.device, which the config sets from the top-level `device`)
-    policy = _instantiate(cfg.policy, num_actions=len(ACTIONS), obs_scale=float(train_env.size), seed=cfg.seed,
-                          device=str(train_env.device))
+    B = cfg.algo.meta_batch_size
+    if int(B) != B or B < 1:
+        raise ValueError(f"algo.meta_batch_size (B) must be an integer >= 1; got {B!r}.")
+    limit = tasks.max_meta_batch_size
+    if limit is not None and B > limit:
+        raise ValueError(f"algo.meta_batch_size={B} exceeds the {limit} training tasks of the task sampler "
+                         f"(tasks are drawn without replacement); set algo.meta_batch_size to a value in [1, {limit}].")
+    train_env = make_env(num_tasks=int(B), seed=cfg.seed)
+    tasks.check(train_env)
+    eval_tasks = tasks.eval_tasks()
+    eval_env = make_env(num_tasks=len(eval_tasks), seed=cfg.seed + 1)
+    eval_env.set_task(eval_tasks)
+    policy = build_policy(cfg, train_env, cfg.seed)
     algo = _instantiate(cfg.algo)(policy=policy, inner=_instantiate(cfg.inner))
-    tabular = TabularGrid.from_env(train_env, gamma=cfg.gamma)
     backend = cfg.get("sampler_backend", "collector")
     train_sampler = TrajectorySampler(train_env, policy, backend=backend)
     eval_sampler = TrajectorySampler(eval_env, policy, backend=backend)
     if cfg.get("exact", False):
-        # exact=true: algorithms draw exact J_i (and its gradients) from the DP oracle instead of samples;
-        # the samplers stay inside it for the sampled diagnostics.
-        train_sampler = ExactOracle(tabular, policy, train_sampler)
-        eval_sampler = ExactOracle(tabular, policy, eval_sampler)
+        # exact=true: algorithms draw exact J_i (and its gradients) from the family's exact model instead of
+        # samples; the samplers stay inside the oracles for the sampled diagnostics.
+        for env in (train_env, eval_env):
+            if not callable(getattr(env, "exact_model", None)):
+                raise ValueError(f"exact=true needs a tabular task family (an env with exact_model(gamma)); "
+                                 f"{type(env).__name__} has none. Run with exact=false.")
+        train_sampler = train_env.exact_model(cfg.gamma).oracle(policy, train_sampler)
+        eval_sampler = eval_env.exact_model(cfg.gamma).oracle(policy, eval_sampler)
+    evaluator = _instantiate(cfg.evaluator)(env=eval_env, policy=policy, gamma=cfg.gamma, seed=cfg.seed)
     return {
         "tasks": tasks,
+        "eval_tasks": eval_tasks,
         "train_env": train_env,
         "eval_env": eval_env,
         "policy": policy,
         "algo": algo,
-        "tabular": tabular,
+        "evaluator": evaluator,
         "train_sampler": train_sampler,
         "eval_sampler": eval_sampler,
-        "eval_goals": eval_goals,
         "task_rng": torch.Generator().manual_seed(cfg.seed),
     }
 
@@ -123,10 +168,6 @@ def _truncate_csv_logs(root: Path, last_step: int) -> None:
     for f in root.rglob("*.csv"):
         rows = [r for r in f.read_text().splitlines() if r and int(r.split(",")[0]) <= last_step]
         f.write_text("".join(r + "\n" for r in rows))
-
-
-def _goal_index(goal: torch.Tensor, goals: torch.Tensor) -> int:
-    return int((goals == goal).all(-1).nonzero()[0, 0])
 
 
 class _Run:
@@ -150,8 +191,8 @@ class _Run:
                 # on a GPU the policy samples from the CUDA generator: keep it too, for an exact resume
                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_initialized() else None,
                 "tasks": p["task_rng"].get_state(),
-                "train_env": p["train_env"].rng.get_state(),
-                "eval_env": p["eval_env"].rng.get_state(),
+                "train_env": [g.get_state() for g in random_generators(p["train_env"])],
+                "eval_env": [g.get_state() for g in random_generators(p["eval_env"])],
             },
             "history": list(self.history),
             "config": OmegaConf.to_container(self.cfg, resolve=True),
@@ -165,8 +206,11 @@ class _Run:
         if state["rng"].get("cuda") is not None and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(state["rng"]["cuda"])
         p["task_rng"].set_state(state["rng"]["tasks"])
-        p["train_env"].rng.set_state(state["rng"]["train_env"])
-        p["eval_env"].rng.set_state(state["rng"]["eval_env"])
+        for name in ("train_env", "eval_env"):
+            saved = state["rng"][name]
+            saved = [saved] if isinstance(saved, torch.Tensor) else saved     # checkpoints of one env generator
+            for g, s in zip(random_generators(p[name]), saved):
+                g.set_state(s)
         self.history = list(state["history"])
         saved = dict(state["config"])
         now = OmegaConf.to_container(self.cfg, resolve=True)
@@ -180,49 +224,53 @@ class _Run:
 
     def evaluate(self) -> dict:
         p = self.parts
-        entry = evaluate(self.algo, p["eval_sampler"], p["tabular"], p["eval_goals"], self.cfg.gamma)
-        entry["iteration"] = self.iteration
+        entry = p["evaluator"](self.algo, p["eval_sampler"], p["eval_tasks"], iteration=self.iteration)
         self.history.append(entry)
         return entry
 
 
-def _log_eval(logger, entry: dict) -> None:
+def _log_eval(logger, evaluator, entry: dict) -> None:
+    """``eval/<metric>`` for every mean over tasks, and ``eval/task_<i>/<metric>`` for small task sets."""
     if logger is None:
         return
     t = entry["iteration"]
-    mean = lambda xs: sum(xs) / len(xs)  # noqa: E731
-    logger.log_scalar("eval/normalized_adapted_return", mean(entry["normalized_adapted_return"]), step=t)
-    logger.log_scalar("eval/normalized_meta_return", mean(entry["normalized_meta_return"]), step=t)
-    logger.log_scalar("eval/sampled_adapted_return", mean(entry["sampled_adapted_return"]), step=t)
-    if len(entry["goal"]) <= MAX_PER_TASK_LOGS:
-        for i, (na, nm) in enumerate(zip(entry["normalized_adapted_return"], entry["normalized_meta_return"])):
-            logger.log_scalar(f"eval/task_{i}/normalized_adapted_return", na, step=t)
-            logger.log_scalar(f"eval/task_{i}/normalized_meta_return", nm, step=t)
+    for key, value in entry["mean"].items():
+        if isinstance(value, (int, float)):
+            logger.log_scalar(f"eval/{key}", value, step=t)
+    n = len(entry[evaluator.per_task_logs[0]])
+    if n <= MAX_PER_TASK_LOGS:
+        for key in evaluator.per_task_logs:
+            for i, value in enumerate(entry[key]):
+                logger.log_scalar(f"eval/task_{i}/{key}", value, step=t)
 
 
 def _summary(run: _Run, wall_time: float) -> dict:
-    last = run.history[-1]
-    n = len(last["goal"])
-    tasks = [
-        {key: last[key][i] for key in ("goal", "optimal_return", "meta_return", "adapted_return",
-                                        "normalized_adapted_return", "normalized_meta_return",
-                                        "sampled_adapted_return", "inner_steps")}
-        for i in range(n)
-    ]
-    return {
+    """The run's summary: per evaluation task its parameters and returns, and the means over tasks."""
+    ev = run.parts["evaluator"]
+    last, first = run.history[-1], run.history[0]
+    fields = list(run.parts["eval_tasks"].keys(True, True))
+    fields = [f if isinstance(f, str) else ".".join(f) for f in fields]
+    keys = [k for k in ev.per_task_keys + tuple(k + "_ci95" for k in ev.per_task_keys) if k in last]
+    n = len(last[ev.headline])
+    tasks = [{key: last[key][i] for key in fields + keys} for i in range(n)]
+
+    def means(entry: dict) -> dict:
+        return {(k[:-5] + "_mean_ci95" if k.endswith("_ci95") else k + "_mean"): v for k, v in entry["mean"].items()}
+
+    summary = {
         "algo": run.algo.name,
         "iterations": run.iteration,
         "wall_time_s": round(wall_time, 3),
         "seed": int(run.cfg.seed),
+        "evaluator": ev.name,
+        "repeats": last["repeats"],
+        "headline_metric": f"{ev.headline}_mean",
         "tasks": tasks,
-        "normalized_adapted_return_mean": sum(last["normalized_adapted_return"]) / n,
-        "normalized_meta_return_mean": sum(last["normalized_meta_return"]) / n,
-        "normalized_adapted_return_min": min(last["normalized_adapted_return"]),
-        "initial": {
-            "normalized_adapted_return_mean": sum(run.history[0]["normalized_adapted_return"]) / n,
-            "normalized_meta_return_mean": sum(run.history[0]["normalized_meta_return"]) / n,
-        },
+        **means(last),
+        f"{ev.headline}_min": min(last[ev.headline]),
+        "initial": {k: v for k, v in means(first).items() if not k.endswith("_ci95")},
     }
+    return summary
 
 
 def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
@@ -240,8 +288,9 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
     run = _Run(cfg, out)
     p, algo = run.parts, run.algo
     logger = instantiate(cfg.logger)(log_dir=str(out)) if cfg.get("logger") else None
-    train_goals = p["tasks"].train_goals
-    per_task = len(train_goals) <= MAX_PER_TASK_LOGS
+    pool = p["tasks"].train_tasks          # a finite pool of training tasks (per-task logs), or None
+    per_task = pool is not None and len(pool) <= MAX_PER_TASK_LOGS
+    evaluator = p["evaluator"]
     wall_before = 0.0
 
     if cfg.resume and run.ckpt_path.exists():
@@ -253,7 +302,7 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
     else:
         if logger is not None:
             logger.log_hparams(cfg)
-        _log_eval(logger, run.evaluate())
+        _log_eval(logger, evaluator, run.evaluate())
 
     start = time.perf_counter()
     snapshot = run.state()
@@ -263,27 +312,30 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
         while run.iteration < cfg.iterations:
             snapshot = run.state()
             t0 = time.perf_counter()
-            goals = p["tasks"].sample(algo.meta_batch_size, generator=p["task_rng"])
-            p["train_sampler"].set_tasks(goals)
+            tasks = p["tasks"].sample(algo.meta_batch_size, generator=p["task_rng"])
+            p["train_sampler"].set_tasks(tasks)
             step = algo.step(p["train_sampler"])
-            post = sampled_return(p["train_sampler"].sample(step.adaptation.theta), cfg.gamma)
+            batch = p["train_sampler"].sample(step.adaptation.theta)
+            post = sampled_return(batch, cfg.gamma)
             run.iteration += 1
             t = run.iteration
             pre = step.adaptation.history["return"][0]
             metrics = dict(step.metrics)
             metrics["train/adapted_return"] = float(post.mean())
+            undiscounted = sampled_return(batch, cfg.gamma, discounted=False)
+            metrics["train/adapted_undiscounted_return"] = float(undiscounted.mean())
             metrics["time/iter_ms"] = 1000 * (time.perf_counter() - t0)
             if logger is not None:
                 logger.log_metrics(metrics, step=t)
                 if per_task:
-                    for g, r0, r1 in zip(goals, pre.tolist(), post.tolist()):
-                        j = _goal_index(g, train_goals)
+                    for i, (r0, r1) in enumerate(zip(pre.tolist(), post.tolist())):
+                        j = task_index(tasks[i], pool)
                         logger.log_scalar(f"train/task_{j}/pre_adaptation_return", r0, step=t)
                         logger.log_scalar(f"train/task_{j}/adapted_return", r1, step=t)
             if t % cfg.eval_interval == 0 or t == cfg.iterations:
                 entry = run.evaluate()
-                _log_eval(logger, entry)
-                bar.set_postfix(norm_adapted=f"{sum(entry['normalized_adapted_return']) / len(entry['goal']):.3f}")
+                _log_eval(logger, evaluator, entry)
+                bar.set_postfix({evaluator.headline: f"{entry['mean'][evaluator.headline]:.3f}"})
             if t % cfg.checkpoint_interval == 0 or t == cfg.iterations:
                 run.save()
             bar.update(1)
@@ -304,12 +356,15 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
     run.save(state)
     figures = out / "figures"
     figures.mkdir(exist_ok=True)
-    plot_navigation(run.history[0], run.history[-1], p["train_env"].size, figures / "navigation.png")
-    plot_reward_curves(run.history, figures / "reward_curves.png")
+    plot_inner_step_curves(run.history[0], run.history[-1], figures / "adaptation.png")
+    plot_learning_curve(run.history, evaluator.headline, figures / "learning_curve.png")
+    family_figures = getattr(p["eval_env"], "plot_run", None)
+    if callable(family_figures):
+        family_figures(run.history, figures)
     summary = _summary(run, wall_time)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     (out / "eval_history.json").write_text(json.dumps(run.history))
-    log.info("normalized adapted return %.3f (meta %.3f) after %d iterations in %.1fs; run dir %s",
-             summary["normalized_adapted_return_mean"], summary["normalized_meta_return_mean"],
+    log.info("%s %.3f (before adaptation %.3f) after %d iterations in %.1fs; run dir %s", evaluator.headline,
+             summary[summary["headline_metric"]], summary[evaluator.headline.replace("adapted", "meta") + "_mean"],
              run.iteration, wall_time, out)
     return summary

@@ -13,11 +13,18 @@ def test_the_design_cards_groups_exist():
     assert {"env", "tasks", "policy", "algo", "inner", "logger", "experiment"} <= set(GROUPS)
 
 
+#: options that belong to the point-navigation family compose with its preset (the grid is the default family)
+POINT_FAMILY = {("env", "point_navigation"), ("tasks", "point_navigation"), ("policy", "gaussian_mlp")}
+
+
 @pytest.mark.parametrize("group, option", CASES, ids=[f"{g}={o}" for g, o in CASES])
 def test_every_config_composes_and_builds(group, option):
     if group == "experiment" and option.endswith("_sweep"):
         pytest.skip("sweep configs are exercised by -m runs")
-    cfg = compose_cfg([f"{group}={option}"])
+    if group == "per_algo":
+        pytest.skip("per-algorithm preset values are composed by their experiment (test_presets.py)")
+    family = ["experiment=point_nav"] if (group, option) in POINT_FAMILY else []
+    cfg = compose_cfg([*family, f"{group}={option}"])
     OmegaConf.to_container(cfg, resolve=True)           # every interpolation resolves
     if group == "logger":
         if cfg.logger is not None:
@@ -25,7 +32,7 @@ def test_every_config_composes_and_builds(group, option):
         return
     parts = build(cfg)
     assert parts["train_env"].batch_size[0] == cfg.algo.meta_batch_size
-    assert parts["eval_env"].batch_size[0] == len(parts["eval_goals"])
+    assert parts["eval_env"].batch_size[0] == len(parts["eval_tasks"])
     parts["train_sampler"].close()
     parts["eval_sampler"].close()
 
@@ -34,7 +41,7 @@ def test_default_run_is_the_papers_experiment():
     cfg = compose_cfg()
     assert (cfg.algo.lam, cfg.algo.alpha, cfg.inner.beta, cfg.gamma) == (2.0, 0.1, 0.02, 0.99)
     assert (cfg.algo.meta_batch_size, cfg.env.num_trajectories, cfg.inner.steps) == (2, 10, 8)
-    assert len(cfg.tasks.goals) == 3 and cfg.iterations >= 120 and cfg.env.size == 5
+    assert len(cfg.tasks.goal) == 3 and cfg.iterations >= 120 and cfg.env.size == 5
     assert cfg.inner.optimizer is None and cfg.algo.baseline == "none"
 
 

@@ -41,7 +41,8 @@ def test_every_point_is_the_exact_return_after_k_steps_of_adapt(exact_run):
     run, _ = exact_run
     cfg = compose_cfg([*TINY, "exact=true", "logger=none"])
     parts = trainer.build(cfg)
-    algo, tab, goals = parts["algo"], parts["tabular"], parts["eval_goals"]
+    algo, goals = parts["algo"], parts["eval_tasks"]["goal"]
+    tab = parts["eval_env"].exact_model(cfg.gamma)
     algo.load_state_dict(torch.load(run / "checkpoints" / "last.pt", weights_only=False)["algo"])
     oracle = ExactOracle(TabularGrid.from_env(parts["eval_env"], cfg.gamma), algo.policy, num_tasks=len(goals))
     curve = adaptation_curve(algo, oracle, tab, goals, max_steps=3)
@@ -90,7 +91,7 @@ def test_bad_inputs_say_how_to_fix_them(exact_run, tmp_path):
         parse_overrides(["eval.step=3"])
     with pytest.raises(ValueError, match="not key=value"):
         parse_overrides(["tasks"])
-    with pytest.raises(ValueError, match="no conf/tasks/nope.yaml; options: paper, uniform"):
+    with pytest.raises(ValueError, match="no conf/tasks/nope.yaml; options: paper, point_navigation, uniform"):
         evaluate_run(run, ["tasks=nope"])
     with pytest.raises(ValueError, match="do not fit this run's policy"):
         evaluate_run(run, ["policy.hidden=5", "eval.max_steps=1", "eval.repeats=1", f"eval.out={tmp_path}"])

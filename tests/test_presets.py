@@ -24,7 +24,7 @@ def test_tuned_preset_composes_builds_and_keeps_the_papers_algorithm():
     # the same algorithm: MEMRL with the paper's λ and B, step 8's aggregation (a meta-optimizer on λ(θ̃ - w))
     assert cfg.algo._target_ == "memrl_trl.meta.MEMRL"
     assert cfg.algo.lam == 2.0 and cfg.algo.meta_batch_size == 2 and cfg.iterations == 120
-    assert list(cfg.tasks.goals) == [[4, 4], [-4, 3], [2, -4]]
+    assert list(cfg.tasks.goal) == [[4, 4], [-4, 3], [2, -4]]
     # the choices inside the paper's freedom
     assert cfg.inner.optimizer._target_ == "torch.optim.Adam"
     assert (cfg.inner.steps, cfg.inner.beta) == (24, 0.005)

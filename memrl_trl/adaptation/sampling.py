@@ -14,9 +14,9 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModule
-from torch.distributions import Categorical
 from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType
+from torchrl.modules import IndependentNormal
 
 from memrl_trl.modules.distributions import InverseCDFCategorical
 
@@ -25,12 +25,12 @@ __all__ = ["BACKENDS", "TrajectorySampler"]
 BACKENDS = ("collector", "direct")
 
 
-def _direct_parts(env, policy) -> tuple[torch.nn.Module, str, str, type, dict]:
-    """The network, its in/out keys and the distribution of a ``make_policy``-style actor, or a clear error."""
-    fix = ("backend='direct' runs policies built like memrl_trl.modules.make_policy (one TensorDictModule that maps "
-           "the observation to categorical logits, then a categorical ProbabilisticActor) on envs with "
-           "transition(observation, action, goal) and advance_reset_rng() methods, like GridNavigationEnv; use "
-           "backend='collector' for other policies or envs.")
+def _direct_parts(env, policy) -> tuple[torch.nn.Module, str, list, dict, type, dict]:
+    """The network, its keys and the distribution of a ``[TensorDictModule, ProbabilisticModule]`` actor."""
+    fix = ("backend='direct' runs actors made of one TensorDictModule (observation -> distribution parameters) and "
+           "one ProbabilisticModule (e.g. memrl_trl.modules.make_policy, make_gaussian_policy or make_actor) on envs "
+           "with transition(observation, action, **task) and advance_reset_rng() methods, like GridNavigationEnv "
+           "and PointNavigationEnv; use backend='collector' (sampler_backend=collector) for other policies or envs.")
     if not all(callable(getattr(env, name, None)) for name in ("transition", "advance_reset_rng")) \
             or not hasattr(env, "horizon"):
         raise TypeError(f"{type(env).__name__} has no transition()/advance_reset_rng() methods. {fix}")
@@ -40,16 +40,15 @@ def _direct_parts(env, policy) -> tuple[torch.nn.Module, str, str, type, dict]:
             or not isinstance(modules[1], ProbabilisticTensorDictModule):
         raise TypeError(f"{type(policy).__name__} is not a [TensorDictModule, ProbabilisticModule] actor. {fix}")
     net_module, prob = modules
-    dist_cls = prob.distribution_class
-    if len(net_module.in_keys) != 1 or len(net_module.out_keys) != 1 or not issubclass(dist_cls, Categorical) \
-            or list(prob.in_keys) != list(net_module.out_keys) or list(prob.out_keys) != ["action"] \
-            or prob.return_log_prob or getattr(prob, "num_samples", None) \
-            or getattr(prob, "_generator", None) is not None or getattr(prob, "_generator_key", None) is not None:
+    out_keys = list(net_module.out_keys)
+    if len(net_module.in_keys) != 1 or list(prob.out_keys) != ["action"] or prob.return_log_prob \
+            or getattr(prob, "num_samples", None) or getattr(prob, "_generator", None) is not None \
+            or getattr(prob, "_generator_key", None) is not None or not set(prob.in_keys) <= set(out_keys):
         raise TypeError(f"the actor's modules do not have the expected keys, distribution or sampling options. {fix}")
-    dist_keys = list(getattr(prob, "dist_keys", ["logits"]))
-    if dist_keys != ["logits"]:
-        raise TypeError(f"the actor's distribution reads {dist_keys}, not ['logits']. {fix}")
-    return net_module.module, net_module.in_keys[0], net_module.out_keys[0], dist_cls, dict(prob.distribution_kwargs)
+    # distribution argument -> position in the network's outputs
+    dist_args = {dk: out_keys.index(ik) for dk, ik in zip(prob.dist_keys, prob.in_keys)}
+    return (net_module.module, net_module.in_keys[0], out_keys, dist_args, prob.distribution_class,
+            dict(prob.distribution_kwargs))
 
 
 class TrajectorySampler:
@@ -62,8 +61,8 @@ class TrajectorySampler:
     (``memrl_trl.modules``) apply task i's parameters to row i.
 
     Args:
-        env: a :class:`~memrl_trl.envs.GridNavigationEnv` (or any fixed-horizon env with a ``[B, D]`` batch
-            and ``horizon``/``set_task``; ``backend="direct"`` also needs its ``transition``).
+        env: an env of a task family (``memrl_trl.envs.family``): a ``[B, D]`` batch, ``horizon`` and
+            ``set_task``; ``backend="direct"`` also needs its ``transition`` and ``advance_reset_rng``.
         policy: the TorchRL policy whose parameters ``theta`` replaces.
         backend: ``"collector"`` or ``"direct"`` (see the module docstring): the same batches, the second
             without the per-step TensorDict machinery.
@@ -75,10 +74,16 @@ class TrajectorySampler:
         self.env, self.policy, self.backend = env, policy, backend
         self.collector = None
         if backend == "direct":
-            self._net, self._obs_key, self._param_key, self._dist_cls, self._dist_kwargs = _direct_parts(env, policy)
+            (self._net, self._obs_key, self._out_keys, self._dist_args, self._dist_cls,
+             self._dist_kwargs) = _direct_parts(env, policy)
             # InverseCDFCategorical(logits).sample() without building the object: the same draw, once per step
-            fast = self._dist_cls is InverseCDFCategorical and not self._dist_kwargs
-            self._draw = InverseCDFCategorical.sample_logits if fast else self._draw_generic
+            plain = not self._dist_kwargs
+            if plain and self._dist_cls is InverseCDFCategorical and list(self._dist_args) == ["logits"]:
+                self._draw = self._draw_logits
+            elif plain and self._dist_cls is IndependentNormal and set(self._dist_args) == {"loc", "scale"}:
+                self._draw = self._draw_normal
+            else:
+                self._draw = self._draw_generic
             # A Collector resets its env once when it is built; this backend consumes the env's generator (the
             # uniform start) the same way, which keeps it in step with the Collector's.
             env.advance_reset_rng()
@@ -99,9 +104,9 @@ class TrajectorySampler:
     def num_tasks(self) -> int:
         return self.env.batch_size[0]
 
-    def set_tasks(self, goals: torch.Tensor) -> None:
-        """Goals ``[B, 2]`` for the next batches."""
-        self.env.set_task(goals)
+    def set_tasks(self, tasks: TensorDictBase) -> None:
+        """Task parameters ``[B]`` (the env's ``set_task``) for the next batches."""
+        self.env.set_task(tasks)
 
     @torch.no_grad()
     def sample(self, params: TensorDictBase | None = None) -> TensorDictBase:
@@ -115,45 +120,69 @@ class TrajectorySampler:
     def _rollout(self) -> TensorDictBase:
         """One episode per sub-env on plain tensors, in the Collector's order of random draws, as one TensorDict.
 
-        Per step h: logits = net(s_h); a_h ~ π(·|s_h) by the actor's own distribution (one ``sample()``, as the
-        ProbabilisticActor does under RANDOM exploration); (s_{h+1}, r_h) = env.transition(s_h, a_h, goal).
+        Per step h: outputs = net(s_h); a_h ~ π(·|s_h) by the actor's own distribution (one ``sample()``, as the
+        ProbabilisticActor does under RANDOM exploration); (s_{h+1}, r_h, terminated_h) = env.transition(s_h, a_h,
+        **task). A sub-env whose episode ends before H restarts from the env's reset state, as a Collector's
+        auto-reset does (the estimator masks those steps, :func:`~memrl_trl.objectives.valid_mask`).
         """
         env, H = self.env, self.env.horizon
         bs = env.batch_size
         first = env._reset(None)                       # the env's own start state and task data
-        obs, goal = first.get(self._obs_key), first.get(("task", "goal"))
+        obs = first.get(self._obs_key)
+        task = {k if isinstance(k, str) else k[-1]: v for k, v in first.get("task").items(True, True)}
         # θ is fixed for the whole episode: bind it into the network once rather than at every step
         net = self._net.frozen() if callable(getattr(self._net, "frozen", None)) else self._net
-        draw, transition = self._draw, env.transition
-        observations, actions, logits_, rewards = [obs], [], [], []
-        for _ in range(H):
-            logits = net(obs)
-            action = draw(logits)
-            obs, reward = transition(obs, action, goal)
+        draw, transition, dev = self._draw, env.transition, obs.device
+        step = torch.zeros(*bs, 1, dtype=torch.long, device=dev)
+        observations, next_observations, actions, rewards, terminals, steps = [], [], [], [], [], []
+        outputs: list[list[torch.Tensor]] = [[] for _ in self._out_keys]
+        for h in range(H):
+            out = net(obs)
+            out = out if isinstance(out, tuple) else (out,)
+            action = draw(out)
+            nxt, reward, terminated = transition(obs, action, **task)
             observations.append(obs)
+            steps.append(step)
+            for store, o in zip(outputs, out):
+                store.append(o)
             actions.append(action)
-            logits_.append(logits)
             rewards.append(reward)
-        # The Collector resets the env once more when the last step ends every episode; advance the env's
-        # generator (the uniform start) as that reset does.
-        env.advance_reset_rng()
-        full = (*bs, H)
-        dev = obs.device
-        step = torch.arange(H + 1, device=dev).view(H + 1, 1).expand(*bs, H + 1, 1)
-        done = step[..., 1:, :] >= H
+            next_observations.append(nxt)
+            step = step + 1
+            done = step >= H
+            if terminated is not None:
+                terminals.append(terminated)
+                done = done | terminated
+            if h == H - 1:
+                # The Collector resets what the last step ended (every sub-env when the horizon is reached);
+                # advance the env's generator (the uniform start) as that reset does.
+                if bool(done.any()):
+                    env.advance_reset_rng()
+            elif terminated is not None and bool(done.any()):
+                restart = env._reset(None)              # a partial reset: the env's start state where done
+                obs = torch.where(done, restart.get(self._obs_key), nxt)
+                step = torch.where(done, torch.zeros_like(step), step)
+            else:
+                obs = nxt
+        full, t = (*bs, H), len(bs)      # t: the time dim, after the batch dims
+        step = torch.stack(steps, dim=t)
+        next_step = step + 1
+        truncated = next_step >= H
+        terminated = (torch.stack(terminals, dim=t) if terminals
+                      else torch.zeros(*full, 1, dtype=torch.bool, device=dev))
         false = torch.zeros(*full, 1, dtype=torch.bool, device=dev)
-        goal_h = goal.unsqueeze(-2).expand(*full, goal.shape[-1])
+        task_h = {k: v.unsqueeze(t).expand(*bs, H, *v.shape[t:]) for k, v in task.items()}
         nxt = TensorDict(
-            {self._obs_key: torch.stack(observations[1:], dim=-2), "task": {"goal": goal_h.clone()},
-             "step_count": step[..., 1:, :].clone(), "reward": torch.stack(rewards, dim=-2), "done": done,
-             "terminated": false, "truncated": done.clone()},
+            {self._obs_key: torch.stack(next_observations, dim=t), "task": {k: v.clone() for k, v in task_h.items()},
+             "step_count": next_step, "reward": torch.stack(rewards, dim=t), "done": terminated | truncated,
+             "terminated": terminated, "truncated": truncated},
             batch_size=full, device=dev,
         )
         out = TensorDict(
-            {self._obs_key: torch.stack(observations[:-1], dim=-2), "task": {"goal": goal_h.clone()},
-             "step_count": step[..., :-1, :].clone(), "done": false.clone(), "terminated": false.clone(),
-             "truncated": false.clone(), "action": torch.stack(actions, dim=-1),
-             self._param_key: torch.stack(logits_, dim=-2), "next": nxt},
+            {self._obs_key: torch.stack(observations, dim=t), "task": {k: v.clone() for k, v in task_h.items()},
+             "step_count": step, "done": false.clone(), "terminated": false.clone(),
+             "truncated": false.clone(), "action": torch.stack(actions, dim=t),
+             **{key: torch.stack(store, dim=t) for key, store in zip(self._out_keys, outputs)}, "next": nxt},
             batch_size=full, device=dev,
         )
         # the Collector's batches carry no device and name the time dim; so do these
@@ -161,9 +190,20 @@ class TrajectorySampler:
         out.names = [None] * len(bs) + ["time"]
         return out
 
-    def _draw_generic(self, logits: torch.Tensor) -> torch.Tensor:
+    def _draw_logits(self, outputs: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        return InverseCDFCategorical.sample_logits(outputs[0])
+
+    def _draw_normal(self, outputs: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """``IndependentNormal(loc, scale).sample()`` without building the object: the same ``torch.normal`` draw
+        (about 50 µs a step less at 20 × 20 sub-envs)."""
+        loc, scale = outputs[self._dist_args["loc"]], outputs[self._dist_args["scale"]]
+        shape = torch.broadcast_shapes(loc.shape, scale.shape)
+        return torch.normal(loc.detach().expand(shape), scale.detach().expand(shape))
+
+    def _draw_generic(self, outputs: tuple[torch.Tensor, ...]) -> torch.Tensor:
         """a ~ π(·|s) from the policy's own distribution class (its sample(), as under RANDOM exploration)."""
-        return self._dist_cls(logits=logits, **self._dist_kwargs).sample()
+        kwargs = {name: outputs[i] for name, i in self._dist_args.items()}
+        return self._dist_cls(**kwargs, **self._dist_kwargs).sample()
 
     def close(self) -> None:
         if self.collector is not None:

@@ -1,8 +1,16 @@
-"""Task-parameterised environments and task distributions."""
+"""Task families (TorchRL envs whose batch runs several tasks side by side) and task distributions.
 
+The contract every family meets is in :mod:`memrl_trl.envs.family`; importing this package registers the
+gymnasium versions of the built-in families (``memrl_trl/GridNavigation-v0``, ``memrl_trl/PointNavigation-v0``).
+"""
+
+from memrl_trl.envs.family import env_facts, validate_tasks
 from memrl_trl.envs.grid_navigation import ACTION_NAMES, ACTIONS, GridNavigationEnv, check_goals
 from memrl_trl.envs.gym_grid import ENV_ID, GridNavigationGymEnv
-from memrl_trl.envs.tasks import FixedTaskSampler, TaskSampler, UniformTaskSampler
+from memrl_trl.envs.gym_point import POINT_ENV_ID, PointNavigationGymEnv
+from memrl_trl.envs.point_navigation import PointNavigationEnv
+from memrl_trl.envs.tasks import BoxTaskSampler, DiscreteTaskSampler, FixedTaskSampler, TaskSampler, UniformTaskSampler
 
-__all__ = ["ACTIONS", "ACTION_NAMES", "ENV_ID", "GridNavigationEnv", "GridNavigationGymEnv", "check_goals",
-           "FixedTaskSampler", "TaskSampler", "UniformTaskSampler"]
+__all__ = ["ACTIONS", "ACTION_NAMES", "BoxTaskSampler", "DiscreteTaskSampler", "ENV_ID", "FixedTaskSampler",
+           "GridNavigationEnv", "GridNavigationGymEnv", "POINT_ENV_ID", "PointNavigationEnv", "PointNavigationGymEnv",
+           "TaskSampler", "UniformTaskSampler", "check_goals", "env_facts", "validate_tasks"]

@@ -18,11 +18,14 @@ reset ever happens in a collector.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
+
+from memrl_trl.envs.family import as_tasks
 
 __all__ = ["ACTIONS", "ACTION_NAMES", "GridNavigationEnv", "check_goals"]
 
@@ -67,7 +70,7 @@ class GridNavigationEnv(EnvBase):
     (int64 index 0..4); reward ``("next", "reward")`` of shape ``[..., 1]``.
 
     >>> env = GridNavigationEnv(num_tasks=3, num_trajectories=10, horizon=20)
-    >>> env.set_task(torch.tensor([[4, 4], [-4, 3], [2, -4]]))
+    >>> env.set_task(TensorDict(goal=torch.tensor([[4, 4], [-4, 3], [2, -4]]), batch_size=[3]))
     >>> env.rollout(20, break_when_any_done=False).batch_size
     torch.Size([3, 10, 20])
     """
@@ -121,14 +124,15 @@ class GridNavigationEnv(EnvBase):
         flag = Categorical(2, shape=(*bs, 1), dtype=torch.bool, device=dev)
         self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=bs, device=dev)
 
-    # ---- task API (learn2learn's verbs) ----------------------------------------------------------
+    # ---- task API (learn2learn's verbs; the task-family contract, memrl_trl.envs.family) -----------
     @property
     def num_tasks(self) -> int:
         return self.batch_size[0]
 
-    def set_task(self, goals: torch.Tensor | Sequence[Sequence[int]]) -> None:
-        """Set the goal of each task (``[num_tasks, 2]`` integer cells); takes effect at the next reset."""
-        goals = check_goals(goals, self.size)
+    def set_task(self, tasks: TensorDictBase | torch.Tensor | Sequence[Sequence[int]]) -> None:
+        """Set the goal of each task: a TensorDict ``{"goal": [num_tasks, 2]}`` of integer cells (or the goals
+        themselves as a tensor or nested list); takes effect at the next reset."""
+        goals = check_goals(as_tasks(tasks)["goal"], self.size)
         if goals.shape[0] != self.num_tasks:
             raise ValueError(
                 f"set_task got {goals.shape[0]} goals for an env of {self.num_tasks} tasks; "
@@ -136,14 +140,35 @@ class GridNavigationEnv(EnvBase):
             )
         self.goals.copy_(goals.to(self.device))
 
-    def get_task(self) -> torch.Tensor:
-        """The current goals, ``[num_tasks, 2]``."""
-        return self.goals.clone()
+    def get_task(self) -> TensorDictBase:
+        """The current task parameters: ``{"goal": [num_tasks, 2]}``."""
+        return TensorDict(goal=self.goals.clone(), batch_size=[self.num_tasks])
 
-    def sample_tasks(self, num_tasks: int | None = None) -> torch.Tensor:
-        """Goals drawn uniformly over the grid with the env's generator (use ``set_task`` to apply them)."""
+    def sample_tasks(self, num_tasks: int | None = None, generator: torch.Generator | None = None) -> TensorDictBase:
+        """Goals drawn uniformly over the grid (with ``generator``, or the env's own), to pass to ``set_task``."""
         n = self.num_tasks if num_tasks is None else num_tasks
-        return torch.randint(-self.size, self.size + 1, (n, 2), generator=self.rng).float()
+        goals = torch.randint(-self.size, self.size + 1, (n, 2), generator=generator or self.rng).float()
+        return TensorDict(goal=goals, batch_size=[n])
+
+    def validate_tasks(self, tasks: TensorDictBase) -> None:
+        """The grid's rule beyond its spec's bounds: goals are integer cells of the grid."""
+        check_goals(tasks["goal"], self.size, name="tasks.goal")
+
+    def exact_model(self, gamma: float):
+        """The tabular model of this env (exact J_i, ∇J_i, J*_i; ``evaluator=exact`` and ``exact=true``)."""
+        from memrl_trl.exact.tabular import TabularGrid
+
+        return TabularGrid.from_env(self, gamma=gamma)
+
+    def plot_run(self, history: list[dict], figures: Path) -> None:
+        """The paper's Figure 1 panels: greedy adapted paths at the first and last evaluation, and per-task
+        reward curves (``navigation.png``, ``reward_curves.png``; needs the exact evaluator's paths)."""
+        from memrl_trl.plotting import plot_navigation, plot_reward_curves
+
+        if "paths" not in history[0]:
+            return
+        plot_navigation(history[0], history[-1], self.size, figures / "navigation.png")
+        plot_reward_curves(history, figures / "reward_curves.png")
 
     # ---- EnvBase hooks --------------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
@@ -183,11 +208,12 @@ class GridNavigationEnv(EnvBase):
 
         s' = clip(s + move(a), -size, size) (a move off the grid keeps the agent on the border) and
         r = exp(-‖s' - s*‖₁) (Section IV). ``_step`` and the direct sampler both use it, so the two agree
-        by construction. Actions are not checked here (``_step`` does).
+        by construction. Actions are not checked here (``_step`` does). The grid never terminates: the third
+        value (``terminated``) is ``None``.
         """
         obs = (observation + self.moves[action]).clamp_(-self.size, self.size)
         reward = torch.exp(-(obs - goal).abs().sum(-1, keepdim=True))
-        return obs, reward
+        return obs, reward, None
 
     def _check_actions(self, action: torch.Tensor) -> None:
         if action.dtype.is_floating_point or action.dtype == torch.bool:
@@ -216,7 +242,7 @@ class GridNavigationEnv(EnvBase):
         if self.check_actions:
             self._check_actions(action)
         goal = tensordict["task", "goal"]
-        obs, reward = self.transition(tensordict["observation"], action, goal)
+        obs, reward, _ = self.transition(tensordict["observation"], action, goal)
         step_count = tensordict["step_count"] + 1
         truncated = step_count >= self.horizon
         return TensorDict(

@@ -16,6 +16,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from memrl_trl.envs.family import as_tasks
 from memrl_trl.exact.tabular import TabularGrid
 from memrl_trl.objectives.moreau import squared_distance
 
@@ -56,14 +57,15 @@ class ExactOracle:
     def num_tasks(self) -> int:
         return self._num_tasks
 
-    def set_tasks(self, goals: torch.Tensor) -> None:
-        """Goals ``[B, 2]`` of the tasks (also set in the wrapped sampler's env)."""
-        goals = torch.as_tensor(goals, dtype=torch.float32)
+    def set_tasks(self, tasks) -> None:
+        """Task parameters ``{"goal": [B, 2]}`` (or the goals themselves), also set in the wrapped sampler's env."""
+        tasks = as_tasks(tasks)
+        goals = torch.as_tensor(tasks["goal"], dtype=torch.float32)
         if goals.shape != (self.num_tasks, 2):
             raise ValueError(f"set_tasks expects goals of shape [{self.num_tasks}, 2] (one cell per task); "
                              f"got {tuple(goals.shape)}.")
         if self.sampler is not None:
-            self.sampler.set_tasks(goals)
+            self.sampler.set_tasks(tasks)
         self.goals = goals.clone()
 
     def expected_return(self, params: TensorDictBase) -> torch.Tensor:

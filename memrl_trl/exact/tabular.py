@@ -61,6 +61,12 @@ class TabularGrid:
         """The tabular model of a :class:`GridNavigationEnv` (same size, horizon and start)."""
         return cls(size=env.size, horizon=env.horizon, gamma=gamma, start=env.start)
 
+    def oracle(self, policy, sampler=None, num_tasks: int | None = None):
+        """The exact-gradient oracle of this model (``exact=true``), standing in for ``sampler``."""
+        from memrl_trl.exact.oracle import ExactOracle
+
+        return ExactOracle(self, policy, sampler, num_tasks)
+
     @property
     def num_states(self) -> int:
         return len(self.states)

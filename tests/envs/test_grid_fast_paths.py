@@ -36,7 +36,8 @@ def test_transition_is_the_step(paper_goals):
     env = GridNavigationEnv(3, 4, horizon=3, goals=paper_goals, start="uniform", seed=0)
     td = _stepped(env)
     nxt = env._step(td)
-    obs, reward = env.transition(td["observation"], td["action"], td["task", "goal"])
+    obs, reward, terminated = env.transition(td["observation"], td["action"], td["task", "goal"])
+    assert terminated is None                      # the grid never terminates
     assert torch.equal(obs, nxt["observation"]) and torch.equal(reward, nxt["reward"])
 
 

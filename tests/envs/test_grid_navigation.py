@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import check_env_specs
 
-from memrl_trl.envs import ACTIONS, FixedTaskSampler, GridNavigationEnv, UniformTaskSampler
+from memrl_trl.envs import ACTIONS, GridNavigationEnv
 
 PAUSE, UP, DOWN, RIGHT, LEFT = range(5)
 
@@ -87,7 +87,7 @@ def test_goals_survive_partial_resets(paper_goals):
 def test_new_tasks_apply_at_the_next_reset(paper_goals):
     env = GridNavigationEnv(num_tasks=3, num_trajectories=2, horizon=3)
     env.set_task(paper_goals)
-    assert torch.equal(env.get_task(), paper_goals)
+    assert torch.equal(env.get_task()["goal"], paper_goals)
     assert torch.equal(env.reset()["task", "goal"][:, 0], paper_goals)
 
 
@@ -132,31 +132,3 @@ def test_float_actions_are_rejected():
 def test_sizes_below_one_are_rejected(field):
     with pytest.raises(ValueError, match=rf"env\.{field} must be an integer >= 1"):
         GridNavigationEnv(**{field: 0})
-
-
-def test_fixed_sampler_draws_distinct_paper_goals(paper_goals):
-    s = FixedTaskSampler(paper_goals.tolist())
-    g = torch.Generator().manual_seed(0)
-    seen = set()
-    for _ in range(30):
-        batch = s.sample(2, g)
-        assert len({tuple(x) for x in batch.tolist()}) == 2
-        seen |= {tuple(x) for x in batch.tolist()}
-    assert seen == {tuple(x) for x in paper_goals.tolist()}
-    with pytest.raises(ValueError, match=r"meta_batch_size to a value in \[1, 3\]"):
-        s.sample(4, g)
-    with pytest.raises(ValueError, match="outside the grid"):
-        FixedTaskSampler([[0, 6]])
-
-
-def test_uniform_sampler_split_is_disjoint_complete_and_reproducible():
-    a = UniformTaskSampler(held_out_fraction=0.2, split_seed=7)
-    b = UniformTaskSampler(held_out_fraction=0.2, split_seed=7)
-    assert torch.equal(a.held_out_goals, b.held_out_goals)
-    train = {tuple(x) for x in a.train_goals.tolist()}
-    held = {tuple(x) for x in a.held_out_goals.tolist()}
-    assert not train & held and len(train | held) == 121 and len(held) == round(0.2 * 121)
-    other = UniformTaskSampler(held_out_fraction=0.2, split_seed=8)
-    assert not torch.equal(other.held_out_goals, a.held_out_goals)
-    drawn = a.sample(10, torch.Generator().manual_seed(0))
-    assert {tuple(x) for x in drawn.tolist()} <= train

@@ -68,7 +68,7 @@ def test_wrapped_sampler_receives_the_goals_and_gives_sampled_diagnostics():
     oracle = ExactOracle(TabularGrid.from_env(env, gamma=0.99), actor, TrajectorySampler(env, actor))
     assert is_exact(oracle) and oracle.num_tasks == 2
     oracle.set_tasks(GOALS)
-    torch.testing.assert_close(env.get_task(), GOALS)
+    torch.testing.assert_close(env.get_task()["goal"], GOALS)
     batch = oracle.sample()
     assert batch.batch_size == torch.Size([2, 3, 5])
     torch.testing.assert_close(batch["task", "goal"][:, 0, 0], GOALS)

@@ -1,0 +1,4 @@
+algo:
+  epsilon: 0.01
+inner:
+  steps: 3

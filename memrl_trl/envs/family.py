@@ -1,0 +1,166 @@
+"""The task-family contract: what any TorchRL ``EnvBase`` offers so that the trainer can meta-train on it.
+
+A *task family* is an env class whose instances run a batch of tasks side by side, plus a task sampler (see
+:mod:`memrl_trl.envs.tasks`) that draws the tasks' parameters. ``docs/task_families.md`` is the user's guide;
+this module is the contract in code, and the only place the trainer learns about an env.
+
+**Required** of the env (``conf/env/<name>.yaml`` is a ``_partial_`` node of its class):
+
+* ``__init__(num_tasks, seed, ...)``: the trainer builds one env of ``algo.meta_batch_size`` tasks for training
+  and one of all evaluation tasks, each ``[num_tasks, D]`` (``batch_size``: tasks first, then the D
+  trajectories of each task).
+* ``set_task(tasks)``: ``tasks`` is a TensorDict ``[num_tasks]`` of task parameters (any fields, any shapes and
+  dtypes); it raises on invalid parameters and takes effect at the next reset. ``get_task()`` returns them.
+* The task parameters appear in every tensordict under ``("task", <field>)`` (so they are data, as in TorchRL's
+  ``PendulumEnv``), and ``observation_spec["task"]`` declares them; its bounds (``Bounded`` specs) are the
+  allowed range the trainer checks every task against before anything runs.
+* ``"observation"`` (the policy's input) and ``"action"`` keys; reward under ``("next", "reward")`` with a trailing
+  dim 1; the three done keys. ``horizon``: the maximum episode length H. One batch is one episode per sub-env
+  of at most H steps: ``[tasks, trajectories, time]``. Episodes may end early (``terminated``); the estimator
+  masks every step after the first done (collectors auto-reset and keep stepping a new episode).
+* ``_reset`` returns every key for the full batch (TorchRL zero-fills the keys a partial reset leaves out,
+  which would silently overwrite task parameters).
+* Randomness: the global torch generator and/or the env's own ``torch.Generator`` at ``env.rng``; both are
+  checkpointed (and forked for extra evaluation draws), so resume is exact.
+
+**Optional** hooks, reached only through the env (the trainer never imports a family):
+
+* ``transition(observation, action, **task) -> (next_observation, reward, terminated | None)`` and
+  ``advance_reset_rng()``: the direct sampler's fast path (``sampler_backend=direct``) for envs whose state is
+  their observation.
+* ``exact_model(gamma)``: a tabular model with exact J_i, ∇J_i and J*_i (``evaluator=exact``, ``exact=true``).
+* ``validate_tasks(tasks)``: family checks beyond the spec's bounds (the grid: integer cells).
+* ``plot_run(history, figures_dir)``: the family's own figures of a run; ``figure_trajectories``: how many
+  episodes per task the sampled evaluator keeps for them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, OneHot
+
+__all__ = ["as_tasks", "env_facts", "flat_task_fields", "random_generators", "task_index", "task_spec",
+           "validate_tasks"]
+
+
+def task_spec(env):
+    """The env's ``observation_spec["task"]``, or a clear error naming the contract."""
+    spec = env.observation_spec
+    if "task" not in spec.keys():
+        raise TypeError(
+            f"{type(env).__name__} declares no task parameters: a task family keeps them in the tensordict under "
+            "('task', <field>) and declares them in observation_spec['task'] (see docs/task_families.md)."
+        )
+    return spec["task"]
+
+
+def _bounds(spec) -> tuple[torch.Tensor, torch.Tensor] | None:
+    if isinstance(spec, Bounded):
+        return spec.space.low, spec.space.high
+    return None
+
+
+def validate_tasks(tasks: TensorDictBase, env, name: str = "tasks") -> TensorDictBase:
+    """Check task parameters ``[n]`` against the env's task spec (fields, shapes, bounds) and its own rules.
+
+    Raises a ``ValueError`` that names the field (``tasks.<field>``), the offending values and the allowed range.
+    """
+    spec = task_spec(env)
+    expected = set(spec.keys())
+    given = set(tasks.keys())
+    if given != expected:
+        raise ValueError(f"{name} has fields {sorted(given)} but {type(env).__name__} takes {sorted(expected)}; "
+                         f"give the task sampler exactly these fields.")
+    check = getattr(env, "validate_tasks", None)
+    if callable(check):                 # the family's own rules first: their messages are the most specific
+        check(tasks)
+    bd = env.batch_dims
+    for field in sorted(expected):
+        leaf = spec[field]
+        shape = tuple(leaf.shape[bd:])
+        value = tasks.get(field)
+        if tuple(value.shape[1:]) != shape:
+            raise ValueError(f"{name}.{field} must have shape [num_tasks, {', '.join(map(str, shape))}] "
+                             f"for {type(env).__name__}; got {list(value.shape)}.")
+        if value.dtype.is_floating_point and not bool(torch.isfinite(value).all()):
+            raise ValueError(f"{name}.{field} must be finite; got {value.tolist()}.")
+        bounds = _bounds(leaf)
+        if bounds is not None:
+            low = bounds[0].reshape(-1, *shape)[0].to(value.dtype)
+            high = bounds[1].reshape(-1, *shape)[0].to(value.dtype)
+            bad = ((value < low) | (value > high)).reshape(len(value), -1).any(-1)
+            if bool(bad.any()):
+                lo, hi = low.unique().tolist(), high.unique().tolist()
+                rng = f"[{lo[0]:g}, {hi[0]:g}]" if len(lo) == len(hi) == 1 else f"[{low.tolist()}, {high.tolist()}]"
+                raise ValueError(f"{name}.{field} {value[bad].tolist()} lie outside the allowed range {rng} of "
+                                 f"{type(env).__name__}; move them inside it.")
+    return tasks
+
+
+def env_facts(env) -> dict:
+    """Sizes a policy needs, read off the env's specs (filled into a policy config's ``???`` keys).
+
+    ``obs_dim`` (flattened observation size), ``obs_scale`` (the largest |bound| of a bounded observation, else
+    1: policies divide by it so inputs lie in [-1, 1]), ``num_actions`` (discrete actions) or ``action_dim``,
+    ``action_low`` and ``action_high`` (continuous actions; ``None`` when unbounded), and the specs themselves.
+    """
+    bd = env.batch_dims
+    obs = env.observation_spec["observation"]
+    action = env.full_action_spec["action"]
+    facts: dict = {"obs_dim": int(math.prod(obs.shape[bd:])), "observation_spec": obs, "action_spec": action}
+    bounds = _bounds(obs)
+    facts["obs_scale"] = 1.0
+    if bounds is not None:
+        scale = float(torch.maximum(bounds[0].abs(), bounds[1].abs()).max())
+        if math.isfinite(scale) and scale > 0:
+            facts["obs_scale"] = scale
+    if isinstance(action, (Categorical, OneHot)):
+        facts["num_actions"] = int(action.space.n)
+    else:
+        facts["action_dim"] = int(math.prod(action.shape[bd:]))
+        bounds = _bounds(action)            # None for an unbounded action spec
+        facts["action_low"] = None if bounds is None else bounds[0].reshape(-1, facts["action_dim"])[0].tolist()
+        facts["action_high"] = None if bounds is None else bounds[1].reshape(-1, facts["action_dim"])[0].tolist()
+    return facts
+
+
+def flat_task_fields(tasks: TensorDictBase) -> dict[str, list]:
+    """Task parameters as JSON-ready lists, one entry per task, keyed by field (nested keys joined by '.')."""
+    out = {}
+    for key, value in tasks.items(True, True):
+        name = key if isinstance(key, str) else ".".join(key)
+        v = value.cpu()
+        out[name] = (v.int() if v.dtype.is_floating_point and torch.equal(v, v.round()) and v.abs().max() < 2**24
+                     else v).tolist() if v.numel() else []
+    return out
+
+
+def task_index(task: TensorDictBase, pool: TensorDictBase) -> int | None:
+    """Index of one task (batch ``[]``) in a finite pool ``[n]``, matching every field; ``None`` if absent."""
+    match = torch.ones(len(pool), dtype=torch.bool)
+    for key, value in task.items(True, True):
+        other = pool.get(key)
+        match &= (other == value.unsqueeze(0)).reshape(len(pool), -1).all(-1)
+    hits = match.nonzero()
+    return int(hits[0, 0]) if len(hits) else None
+
+
+def random_generators(env) -> list[torch.Generator]:
+    """The env's own generators (``env.rng``), which checkpoints save and evaluation draws fork."""
+    rng = getattr(env, "rng", None)
+    return [rng] if isinstance(rng, torch.Generator) else []
+
+
+def as_tasks(value, field: str = "goal") -> TensorDictBase:
+    """Task parameters as a TensorDict ``[n]``: a TensorDict or mapping as is, a bare tensor as ``{field: value}``."""
+    if isinstance(value, TensorDictBase):
+        return value
+    if isinstance(value, dict):
+        tensors = {k: torch.as_tensor(v) for k, v in value.items()}
+        n = len(next(iter(tensors.values())))
+        return TensorDict(tensors, batch_size=[n])
+    tensor = torch.as_tensor(value)
+    return TensorDict({field: tensor}, batch_size=tensor.shape[:1])
