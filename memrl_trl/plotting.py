@@ -131,6 +131,7 @@ def plot_inner_step_curves(first: dict, last: dict, path) -> None:
                 label=f"t = {entry['iteration']} (mean over {len(rows[0])} tasks)")
     ax.set(xlabel="inner step k (0: meta-policy w)", ylabel=metric.replace("_", " "),
            title=f"adaptation: {metric.replace('_', ' ')} against k")
+    ax.set_xticks(first["curve"]["k"] if len(first["curve"]["k"]) <= 16 else ax.get_xticks())
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -150,7 +151,7 @@ def plot_learning_curve(history: list[dict], headline: str, path) -> None:
         ax.fill_between(its, [b[0] for b in band], [b[1] for b in band], color=_COLORS[0], alpha=0.2, lw=0)
     if all(meta in h["mean"] for h in history):
         ax.plot(its, [h["mean"][meta] for h in history], "--", color=_COLORS[1], label="meta-policy w")
-    ax.set(xlabel="meta-iteration t", ylabel=f"{headline.replace('_', ' ')} (mean over evaluation tasks)")
+    ax.set(xlabel="meta-iteration t", ylabel=f"{headline.replace('_', ' ')} (mean over tasks)")
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -107,3 +107,38 @@ def test_theorem1_script_quick(tmp_path):
     assert all(r["mean"] > 0 for ser in data["series"] for r in ser["rows"])
     assert 0 < data["max_curvature"] < data["lam"]
     assert (tmp_path / "res" / "theorem1_quick.png").exists()
+
+
+@pytest.mark.slow
+def test_point_nav_script_quick(tmp_path):
+    out = tmp_path / "out"
+    run_script(tmp_path, "experiments/point_nav.py", "--quick", "--out", str(out), timeout=300)
+    data = json.loads((out / "point_nav_quick.json").read_text())
+    K = compose_cfg(["experiment=point_nav", "algo=memrl"]).inner.steps
+    assert data["seeds"] == [0] and data["algos"] == ["memrl", "fomaml"] and data["K"] == data["eval_steps"] == K
+    assert set(data["rows"]) == {"memrl (own adaptation)", "fomaml (own adaptation)", "random init",
+                                 "fomaml w, MEMRL's adaptation"}
+    for row in data["rows"].values():
+        assert row["steps"] == list(range(K + 1))
+        for metric in ("sampled_undiscounted_return", "sampled_return"):
+            mean, (lo, hi) = row[f"{metric}_mean"], row[f"{metric}_ci95"]
+            assert len(mean) == len(lo) == len(hi) == K + 1
+            assert all(a <= m <= b for a, m, b in zip(lo, mean, hi))
+            assert all(m < 0 for m in mean)           # every reward is -‖s' - g‖ < 0
+            assert len(row[f"{metric}_per_seed_per_goal"][0]) == data["num_goals"] == 3
+        # undiscounted Σ r_h and discounted Σ γ^h r_h of negative rewards: |discounted| < |undiscounted|
+        assert all(u < d for u, d in zip(row["sampled_undiscounted_return_mean"], row["sampled_return_mean"]))
+    # equal sampled transitions: MEMRL draws K batches per iteration, FO-MAML K_fomaml + 1
+    s, T = data["settings"], data["iterations_memrl"]
+    assert s["memrl"]["batches_per_iteration"] == K and s["memrl"]["iterations"] == T
+    assert s["fomaml"]["batches_per_iteration"] == s["fomaml"]["K"] + 1
+    assert s["fomaml"]["iterations"] == round(T * K / (s["fomaml"]["K"] + 1))
+    assert all(data["wall_time_s"][a] > 0 for a in ("memrl", "fomaml"))
+    # one seed has no CI: the "clearly above" targets stay undecided instead of claiming a result
+    targets = {t["key"]: t["met"] for t in data["targets"]}
+    assert targets["b_memrl_clearly_above_its_k0"] is None and targets["b_memrl_clearly_above_random_init"] is None
+    assert isinstance(targets["a_memrl_ge_best_baseline"], bool)
+    md = (out / "point_nav_quick.md").read_text()
+    assert "| method | k=0 (before adaptation) |" in md and f"k={K} = K" in md and "--quick" in md
+    assert (out / "point_nav_quick.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (ROOT / "docs" / "results" / "point_nav_quick.json").exists()

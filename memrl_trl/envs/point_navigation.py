@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -253,7 +254,27 @@ class PointNavigationEnv(EnvBase):
             batch_size=tensordict.batch_size, device=self.device,
         )
 
-    # ---- figure ---------------------------------------------------------------------------------
+    # ---- figures (the task-family contract's optional hooks) -------------------------------------
+    #: episodes per task the sampled evaluator keeps for :meth:`plot_run`
+    figure_trajectories = 3
+
+    def plot_run(self, history: list[dict], figures: Path, max_tasks: int = 8) -> None:
+        """``trajectories.png``: the first episodes of each evaluation task's adapted policy with its goal, at the
+        first and at the last evaluation (at most ``max_tasks`` tasks, so the paths stay readable)."""
+        from matplotlib.figure import Figure
+
+        entries = [h for h in (history[0], history[-1]) if "trajectories" in h]
+        if not entries:
+            return
+        fig = Figure(figsize=(5.2 * len(entries), 5))
+        axes = fig.subplots(1, len(entries), squeeze=False)[0]
+        for ax, entry in zip(axes, entries):
+            n = min(max_tasks, len(entry["goal"]))
+            self.plot_trajectories(ax, entry["goal"][:n], entry["trajectories"][:n],
+                                   title=f"adapted policies (k = K), t = {entry['iteration']}")
+        fig.tight_layout()
+        fig.savefig(figures / "trajectories.png", dpi=120)
+
     def plot_trajectories(self, ax, goals, trajectories, title: str = "") -> None:
         """Draw trajectories of (adapted) policies with their goals on a matplotlib ``Axes``.
 

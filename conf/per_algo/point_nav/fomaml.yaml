@@ -1,2 +1,3 @@
+# First-order MAML on 2-D navigation: one inner step of 0.1 (the preset's inner).
 algo:
-  alpha: 0.01
+  alpha: 0.01    # Adam's learning rate on mean_i ∇J̃_i(θ̃_i)

@@ -1,0 +1,44 @@
+"""Every meta-algorithm runs on every task family through train(cfg), at tiny sizes: the paper's grid (exact
+evaluation), 2-D point navigation (Gaussian MLP, sampled evaluation) and a user's own env outside the package
+(examples/velocity_env.py: early termination, a plain nn.Module actor, TorchRL's Collector)."""
+
+import json
+import math
+
+import pytest
+
+from memrl_trl import trainer
+from tests.helpers import ROOT, compose_cfg
+
+ALGOS = ["memrl", "maml", "fomaml", "reptile", "multitask"]
+SMALL = ["iterations=2", "eval_interval=2", "checkpoint_interval=1", "progress=false", "logger=none",
+         "evaluator.repeats=2", "inner.steps=2"]
+FAMILIES = {
+    "grid": ["env.num_trajectories=3", "env.horizon=6", "policy.hidden=8"],
+    "point_nav": ["experiment=point_nav", "algo.meta_batch_size=3", "env.num_trajectories=4", "env.horizon=8",
+                  "tasks.num_eval_tasks=3", "policy.hidden=8", "evaluator.episodes=4", "inner.steps=2"],
+    "user_env": [f"hydra.searchpath=[file://{ROOT / 'examples' / 'conf'}]", "env=velocity", "tasks=velocity",
+                 "policy=plain_gaussian", "evaluator=sampled", "algo.meta_batch_size=3", "env.num_trajectories=4",
+                 "env.horizon=10", "tasks.num_eval_tasks=2"],
+}
+
+
+@pytest.mark.parametrize("family", sorted(FAMILIES))
+@pytest.mark.parametrize("algo", ALGOS)
+def test_every_algorithm_runs_on_every_family(tmp_path, algo, family):
+    cfg = compose_cfg([*SMALL, f"algo={algo}", *FAMILIES[family]])
+    summary = trainer.train(cfg, tmp_path)
+    headline = summary[summary["headline_metric"]]
+    assert math.isfinite(headline) and summary["iterations"] == 2 and summary["algo"] == algo
+    history = json.loads((tmp_path / "eval_history.json").read_text())
+    assert [h["iteration"] for h in history] == [0, 2]
+    assert len(history[-1]["curve"]["k"]) == 3                        # the return against k = 0, 1, 2
+    assert (tmp_path / "figures" / "adaptation.png").exists() and (tmp_path / "figures" / "learning_curve.png").exists()
+    if family == "grid":
+        assert summary["evaluator"] == "exact" and (tmp_path / "figures" / "navigation.png").exists()
+    else:
+        assert summary["evaluator"] == "sampled" and "normalized_adapted_return_mean" not in summary
+        lo, hi = summary["sampled_adapted_return_mean_ci95"]
+        assert lo <= summary["sampled_adapted_return_mean"] <= hi
+    if family == "point_nav":
+        assert (tmp_path / "figures" / "trajectories.png").exists()
