@@ -85,12 +85,11 @@ def run_trainings(name: str, jobs: dict[str, list[str]], workers: int = 1, fresh
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
             for (tag, _, _), summary in zip(todo, pool.map(_train_one, [(o, d) for _, o, d in todo])):
                 summaries[tag] = summary
-                print(f"  {tag}: normalized adapted {summary['normalized_adapted_return_mean']:.3f}", flush=True)
+                print(f"  {tag}: {_headline(summary)}", flush=True)
     else:
         for tag, overrides, out in todo:
             summaries[tag] = _train_one((overrides, out))
-            print(f"  {tag}: normalized adapted {summaries[tag]['normalized_adapted_return_mean']:.3f} "
-                  f"({summaries[tag]['wall_time_s']:.0f} s)", flush=True)
+            print(f"  {tag}: {_headline(summaries[tag])} ({summaries[tag]['wall_time_s']:.0f} s)", flush=True)
     if todo:
         print(f"[{name}] done in {time.perf_counter() - t0:.0f} s", flush=True)
     return {tag: summaries[tag] for tag in jobs}
@@ -102,6 +101,12 @@ def run_dir(name: str, tag: str) -> Path:
 
 def mean_std(xs: list[float]) -> tuple[float, float]:
     return statistics.fmean(xs), (statistics.stdev(xs) if len(xs) > 1 else 0.0)
+
+
+def _headline(summary: dict) -> str:
+    """The run's headline mean (summaries from before evaluators were configurable: the exact one)."""
+    key = summary.get("headline_metric", "normalized_adapted_return_mean")
+    return f"{key} {summary[key]:.3f}"
 
 
 def ci95(xs: list[float], low: float = 0.0, high: float = 1.0) -> tuple[float, float]:
