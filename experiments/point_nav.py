@@ -379,11 +379,12 @@ def write_outputs(data: dict, out: Path, stem: str) -> None:
 
     out.mkdir(parents=True, exist_ok=True)
     metric = "sampled_undiscounted_return"
+    # the figure shows each method adapted its own way and the random init (the cross rows are in the tables)
     curves = {label: {"steps": r["steps"], f"{metric}_mean": r[f"{metric}_mean"], "ci95": r[f"{metric}_ci95"]}
-              for label, r in data["rows"].items()}
+              for label, r in data["rows"].items() if "MEMRL's adaptation" not in label}
     plot_adaptation_curves(curves, out / f"{stem}.png", K=data["K"], metric=metric,
-                           title=f"2-D navigation, {data['num_goals']} held-out goals, {len(data['seeds'])} seed(s)"
-                                 + (" (band: 95% CI over seeds)" if len(data["seeds"]) > 1 else ""))
+                           title=f"{data['num_goals']} held-out goals, {len(data['seeds'])} seed(s)"
+                                 + (", band: 95% CI" if len(data["seeds"]) > 1 else ""))
     (out / f"{stem}.json").write_text(json.dumps(data, indent=2))
     text = markdown(data, stem)
     (out / f"{stem}.md").write_text(text)

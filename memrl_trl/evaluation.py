@@ -107,6 +107,15 @@ def _curve_points(points: list[TensorDictBase], K: int) -> list[TensorDictBase]:
     return (points + [points[-1]] * (K + 1 - len(points)))[: K + 1]
 
 
+def _batches(env, episodes: int | None) -> int:
+    """Whole batches of the env's D trajectories that hold ``episodes`` episodes per task (one for ``None``)."""
+    if episodes is None:
+        return 1
+    if int(episodes) != episodes or episodes < 1:
+        raise ValueError(f"evaluator.episodes must be an integer >= 1; got {episodes!r}.")
+    return math.ceil(int(episodes) / env.batch_size[1])
+
+
 def _mean(rows: list[list[float]]) -> list[float]:
     """Elementwise mean of equal-length lists (over draws)."""
     return [sum(col) / len(col) for col in zip(*rows)]
@@ -173,6 +182,8 @@ class ExactEvaluator(_Evaluator):
         repeats: R, independent adaptation draws per evaluation (their mean is reported).
         seed: the run's seed (for the extra draws' streams).
         curve: also score every inner iterate θ^k (cheap here: one DP per k).
+        episodes: fresh episodes of θ̃_i behind ``sampled_adapted_return`` (rounded up to whole batches of D);
+            ``None``: one batch.
 
     Per task: ``optimal_return`` J*_i, ``meta_return`` J_i(w), ``adapted_return`` J_i(θ̃_i) (mean over draws),
     their ``normalized_*`` ratios, ``sampled_adapted_return`` (mean over D fresh trajectories of θ̃_i, over
@@ -186,8 +197,10 @@ class ExactEvaluator(_Evaluator):
     per_task_keys = ("optimal_return", "meta_return", "adapted_return", "normalized_adapted_return",
                      "normalized_meta_return", "sampled_adapted_return", "inner_steps")
 
-    def __init__(self, env, policy, gamma: float, repeats: int = 3, seed: int = 0, curve: bool = True):
+    def __init__(self, env, policy, gamma: float, repeats: int = 3, seed: int = 0, curve: bool = True,
+                 episodes: int | None = None):
         super().__init__(env, policy, gamma, repeats, seed, curve)
+        self.batches = _batches(env, episodes)
         model = getattr(env, "exact_model", None)
         if not callable(model):
             raise ValueError(f"evaluator=exact needs a tabular task family (an env with exact_model(gamma)); "
@@ -212,7 +225,8 @@ class ExactEvaluator(_Evaluator):
         with torch.no_grad():
             probs = self.tabular.policy_probs(self.policy, result.theta)
             out = {"adapted_return": self.tabular.expected_return(probs, tasks["goal"]),
-                   "sampled_adapted_return": sampled_return(sampler.sample(result.theta), self.gamma),
+                   "sampled_adapted_return": torch.stack([sampled_return(sampler.sample(result.theta), self.gamma)
+                                                          for _ in range(self.batches)]).mean(0),
                    "inner_steps": result.steps.float()}
             if self.curve:
                 out["curve"] = torch.stack([self._returns(p, tasks) for p in _curve_points(points, K)])
@@ -283,11 +297,7 @@ class SampledEvaluator(_Evaluator):
     def __init__(self, env, policy, gamma: float, repeats: int = 3, episodes: int | None = None, seed: int = 0,
                  curve: bool = True):
         super().__init__(env, policy, gamma, repeats, seed, curve)
-        D = env.batch_size[1]
-        episodes = D if episodes is None else episodes
-        if int(episodes) != episodes or episodes < 1:
-            raise ValueError(f"evaluator.episodes must be an integer >= 1; got {episodes!r}.")
-        self.batches = math.ceil(int(episodes) / D)
+        self.batches = _batches(env, episodes)
         self.keep = int(getattr(env, "figure_trajectories", 0) or 0)
 
     def _score(self, sampler, params: TensorDictBase) -> tuple[dict, TensorDictBase]:

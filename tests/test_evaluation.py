@@ -61,7 +61,8 @@ def test_sampled_returns_and_cis_by_hand():
     assert entry["mean"]["sampled_adapted_return_ci95"] == pytest.approx([lo, hi])
     half = t975(2) * draws.mean(1).std().item() / math.sqrt(3)
     assert hi - lo == pytest.approx(2 * half, rel=1e-5)
-    assert entry["curve"]["sampled_undiscounted_return"][-1] == pytest.approx(entry["sampled_undiscounted_adapted_return"])
+    last = entry["curve"]["sampled_undiscounted_return"][-1]
+    assert last == pytest.approx(entry["sampled_undiscounted_adapted_return"])
     assert all(u < d for u, d in zip(entry["sampled_undiscounted_adapted_return"], entry["sampled_adapted_return"]))
 
 

@@ -41,6 +41,27 @@ def test_train_py_writes_the_run_contract(tmp_path):
     assert load_checkpoint(run / "checkpoints" / "last.pt")["iteration"] == 3
 
 
+@pytest.mark.parametrize("command", [
+    ["experiment=point_nav"],
+    ["--config-dir", "examples/conf", "env=velocity", "tasks=velocity", "policy=plain_gaussian", "evaluator=sampled"],
+], ids=["point_nav", "user_env_and_plain_module_actor"])
+def test_train_py_runs_other_families_with_config_only(tmp_path, command):
+    """The documented commands (README, docs/task_families.md), shrunk: summary, figures and checkpoint."""
+    run = tmp_path / "run"
+    small = ["iterations=2", "eval_interval=2", "progress=false", "algo.meta_batch_size=3", "env.num_trajectories=4",
+             "env.horizon=8", "tasks.num_eval_tasks=2", "inner.steps=2", "evaluator.repeats=2"]
+    subprocess.run([sys.executable, "train.py", *command, *small, f"hydra.run.dir={run}"], cwd=ROOT, check=True,
+                   capture_output=True, timeout=300)
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["evaluator"] == "sampled" and summary["headline_metric"] == "sampled_adapted_return_mean"
+    assert len(summary["tasks"]) == 2 and "normalized_adapted_return_mean" not in summary
+    for fig in ("adaptation.png", "learning_curve.png"):
+        assert (run / "figures" / fig).read_bytes()[:4] == b"\x89PNG"
+    assert load_checkpoint(run / "checkpoints" / "last.pt")["iteration"] == 2
+    evals = (run / "metrics" / "scalars" / "eval" / "sampled_adapted_return.csv").read_text().splitlines()
+    assert [int(r.split(",")[0]) for r in evals] == [0, 2]
+
+
 def test_multirun_sweeps_a_value(tmp_path):
     subprocess.run([sys.executable, "train.py", "-m", *TINY, "iterations=1", "algo.lam=0.5,1",
                     f"hydra.sweep.dir={tmp_path}"], cwd=ROOT, check=True, capture_output=True, timeout=300)
@@ -62,9 +83,17 @@ def test_same_seed_same_run_and_other_seed_differs(tmp_path):
     assert _summary_without_time(a)["tasks"] != _summary_without_time(c)["tasks"]
 
 
-def test_resume_after_interrupt_equals_uninterrupted(tmp_path, monkeypatch):
-    overrides = [*TINY, "iterations=5", "checkpoint_interval=2", "inner=adam", "inner.steps=2",
-                 "+algo.meta_optimizer._target_=torch.optim.Adam", "+algo.meta_optimizer._partial_=true"]
+#: a tiny 2-D navigation run: Gaussian MLP, the preset's Adam meta-optimizer, the sampled evaluator, direct sampler
+POINT_TINY = ["experiment=point_nav", "algo.meta_batch_size=3", "env.num_trajectories=4", "env.horizon=8",
+              "tasks.num_eval_tasks=3", "policy.hidden=8", "evaluator.episodes=4", "progress=false", "eval_interval=2",
+              "iterations=5", "checkpoint_interval=2", "inner.steps=2"]
+
+
+@pytest.mark.parametrize("family", ["grid", "point_nav"])
+def test_resume_after_interrupt_equals_uninterrupted(tmp_path, monkeypatch, family):
+    overrides = ([*TINY, "iterations=5", "checkpoint_interval=2", "inner=adam", "inner.steps=2",
+                  "+algo.meta_optimizer._target_=torch.optim.Adam", "+algo.meta_optimizer._partial_=true"]
+                 if family == "grid" else POINT_TINY)
     full = trainer.train(compose_cfg(overrides), tmp_path / "full")
     w_full = load_checkpoint(tmp_path / "full" / "checkpoints" / "last.pt")["algo"]["w"]
 

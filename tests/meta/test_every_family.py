@@ -42,3 +42,16 @@ def test_every_algorithm_runs_on_every_family(tmp_path, algo, family):
         assert lo <= summary["sampled_adapted_return_mean"] <= hi
     if family == "point_nav":
         assert (tmp_path / "figures" / "trajectories.png").exists()
+
+
+@pytest.mark.parametrize("overrides, match", [
+    (["experiment=point_nav", "policy=mlp"], r"policy\.num_actions is \?\?\?.*continuous.*policy=gaussian_mlp"),
+    (["policy=gaussian_mlp"], r"policy\.action_dim is \?\?\?.*discrete.*policy=mlp"),
+    (["experiment=point_nav", "evaluator=exact"], r"evaluator=exact needs a tabular task family.*evaluator=sampled"),
+    (["experiment=point_nav", "exact=true"], r"exact=true needs a tabular task family"),
+    (["tasks=point_navigation"], r"tasks \(the box's low and high\)\.goal.*integer grid cells|integer grid cells"),
+    (["algo.meta_batch_size=4"], r"meta_batch_size=4 exceeds the 3 training tasks"),
+])
+def test_components_that_do_not_fit_the_family_are_refused_before_anything_runs(tmp_path, overrides, match):
+    with pytest.raises(ValueError, match=match):
+        trainer.build(compose_cfg(overrides))
