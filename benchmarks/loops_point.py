@@ -29,6 +29,8 @@ from collections.abc import Sequence
 
 import torch
 
+from benchmarks.loops import _discounted_reward_to_go
+
 __all__ = ["PureTorchPointMEMRL", "load_point_policy_params", "point_policy_params"]
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
@@ -50,12 +52,6 @@ def load_point_policy_params(actor, params: Sequence[torch.Tensor]) -> None:
     with torch.no_grad():
         for p, v in zip(_policy_tensors(actor), params):
             p.copy_(v)
-
-
-def _discounted_reward_to_go(r: torch.Tensor, gamma: float) -> torch.Tensor:
-    """R^h = Σ_{l≥h} γ^l r_l over the last dim (eq. 8; γ^l counted from the episode start)."""
-    disc = gamma ** torch.arange(r.shape[-1], dtype=r.dtype, device=r.device)
-    return (disc * r).flip(-1).cumsum(-1).flip(-1)
 
 
 class PureTorchPointMEMRL:

@@ -38,7 +38,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -52,6 +51,7 @@ if str(ROOT) not in sys.path:
 
 import torch  # noqa: E402
 
+from benchmarks import throughput  # noqa: E402
 from benchmarks.loops_point import PureTorchPointMEMRL, point_policy_params  # noqa: E402
 from memrl_trl.adaptation import ProximalAscent, TrajectorySampler  # noqa: E402
 from memrl_trl.envs import PointNavigationEnv  # noqa: E402
@@ -170,40 +170,9 @@ def time_calls(built: dict[str, Bench], repeats: int, transitions: int) -> dict[
 
 
 def matmul_floor(B: int, D: int, K: int, repeats: int = 5) -> dict:
-    """The batched GEMMs one meta-iteration cannot avoid, alone on preallocated tensors.
-
-    Per inner step: H sampling forwards of the mean MLP on [B, D] states, the loss's forward on all [B, D·H]
-    states, and its backward (weight gradients, and input gradients past the first layer); K inner steps.
-    """
-    sizes = [2] + [WIDTH] * DEPTH + [2]
-    g = torch.Generator().manual_seed(0)
-    W = [torch.randn(B, o, i, generator=g) for i, o in zip(sizes[:-1], sizes[1:])]
-    small = [torch.randn(B, D, i, generator=g) for i in sizes[:-1]]
-    big = [torch.randn(B, D * H, i, generator=g) for i in sizes[:-1]]
-    grads = [torch.randn(B, D * H, o, generator=g) for o in sizes[1:]]
-    Wt = [w.transpose(1, 2) for w in W]
-
-    def inner_step():
-        for _ in range(H):
-            for x, wt in zip(small, Wt):
-                torch.bmm(x, wt)
-        for x, wt in zip(big, Wt):
-            torch.bmm(x, wt)
-        for j, (x, gy) in enumerate(zip(big, grads)):
-            torch.bmm(gy.transpose(1, 2), x)
-            if j > 0:
-                torch.bmm(gy, W[j])
-
-    inner_step()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        inner_step()
-        ts.append(time.perf_counter() - t0)
-    ms = 1e3 * K * statistics.median(ts)
-    macs = [i * o for i, o in zip(sizes[:-1], sizes[1:])]
-    flops = 2 * B * D * H * K * (3 * sum(macs) + sum(macs[1:]))
-    return {"ms": ms, "transitions_per_s": K * B * D * H / (ms / 1e3), "gflops": flops / ms / 1e6}
+    """The batched GEMMs one meta-iteration cannot avoid, alone (the grid benchmark's measurement, with this MLP:
+    2 → 64 → 64 → 2, H = 100)."""
+    return throughput.matmul_floor(B, D, repeats=repeats, H=H, K=K, sizes=(2, *[WIDTH] * DEPTH, 2))
 
 
 def parameter_drift(B: int, D: int, K: int, iterations: int = 3) -> list[dict]:
@@ -221,17 +190,7 @@ def parameter_drift(B: int, D: int, K: int, iterations: int = 3) -> list[dict]:
 
 
 def _machine() -> dict:
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            model = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    import tensordict
-    import torchrl
-    return {"cpu": model, "cpu_count": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version(), "torch": torch.__version__, "torchrl": torchrl.__version__,
-            "tensordict": tensordict.__version__, "loadavg_start": list(os.getloadavg())}
+    return throughput._machine()
 
 
 def _fmt_rate(x: float) -> str:

@@ -114,9 +114,12 @@ def time_impls(impls: list[str], B: int, D: int, repeats: dict[str, int]) -> dic
     return out
 
 
-def matmul_floor(B: int, D: int, repeats: int = 5) -> dict:
-    """The GEMMs of one meta-iteration alone: K × (H sampling forwards + loss forward + loss backward)."""
-    sizes = [2] + [WIDTH] * DEPTH + [5]
+def matmul_floor(B: int, D: int, repeats: int = 5, H: int = H, K: int = K,
+                 sizes: tuple[int, ...] = (2, *[WIDTH] * DEPTH, 5)) -> dict:
+    """The GEMMs of one meta-iteration alone, on preallocated tensors: K × (H sampling forwards of the MLP of layer
+    ``sizes`` on [B, D] states + the loss's forward on all [B, D·H] states + its backward: weight gradients, and
+    input gradients past the first layer). The defaults are the grid's; ``benchmarks/point_nav.py`` passes its own."""
+    sizes = list(sizes)
     g = torch.Generator().manual_seed(0)
     W = [torch.randn(B, o, i, generator=g) for i, o in zip(sizes[:-1], sizes[1:])]
     small = [torch.randn(B, D, i, generator=g) for i in sizes[:-1]]

@@ -2,7 +2,7 @@
 
     python experiments/theorem1.py       # about an hour on a 2-core machine; every run is cached (resumable)
 
-Theorem 1 (DESIGN.md): with λ > L̂ (every J_i L̂-smooth) and α = 1/(2√T), MEMRL's iterates satisfy
+Theorem 1 of the paper: with λ > L̂ (every J_i L̂-smooth) and α = 1/(2√T), MEMRL's iterates satisfy
 
     (1/T) Σ_{t<T} ‖∇V(w^t)‖² = O(1/√T) + O(ν²),      V(w) = mean_i V_i(w),  V_i the Moreau envelope of J_i,
 
