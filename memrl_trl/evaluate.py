@@ -238,7 +238,7 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
         source = env.exact_model(cfg.gamma).oracle(policy, source)
     kwargs = {"episodes": opts["episodes"]} if opts["episodes"] is not None else {}
     evaluator = instantiate(cfg.evaluator, curve=True, **kwargs)(env=env, policy=policy, gamma=cfg.gamma, seed=seed)
-    metrics = [m for m in ("normalized_return", "sampled_return", "sampled_undiscounted_return")]
+    metrics = ("normalized_return", "sampled_return", "sampled_undiscounted_return")
     rows: dict[str, list[torch.Tensor]] = {}
     try:
         for r in range(opts["repeats"]):

@@ -26,6 +26,7 @@ import torch
 from tensordict import TensorDictBase
 
 from memrl_trl.envs.family import flat_task_fields, random_generators
+from memrl_trl.exact.oracle import is_exact
 from memrl_trl.objectives.policy_gradient import sampled_return, valid_mask
 from memrl_trl.stats import mean_ci95, t975
 
@@ -63,7 +64,7 @@ def record_iterates(source, record: Callable[[TensorDictBase], None]):
     iterates θ^0 = w, θ^1, ... in order. Wrapping the bound method on the instance keeps ``source``'s type, which
     the algorithms check.
     """
-    name = "objective" if hasattr(source, "objective") and hasattr(source, "tabular") else "sample"
+    name = "objective" if is_exact(source) else "sample"
     original = getattr(source, name)
 
     def wrapped(params=None, *args, **kwargs):

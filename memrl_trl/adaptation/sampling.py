@@ -129,7 +129,7 @@ class TrajectorySampler:
         bs = env.batch_size
         first = env._reset(None)                       # the env's own start state and task data
         obs = first.get(self._obs_key)
-        task = {k if isinstance(k, str) else k[-1]: v for k, v in first.get("task").items(True, True)}
+        task = dict(first.get("task").items())          # the task fields, passed to transition by name
         # θ is fixed for the whole episode: bind it into the network once rather than at every step
         net = self._net.frozen() if callable(getattr(self._net, "frozen", None)) else self._net
         draw, transition, dev = self._draw, env.transition, obs.device
