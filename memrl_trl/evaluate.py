@@ -38,7 +38,7 @@ import sys
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.adaptation.sampling import TrajectorySampler
@@ -152,9 +152,21 @@ def load_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> tuple[Dic
     state = load_checkpoint(ckpt)
     if "config" not in state or "algo" not in state or "w" not in state["algo"]:
         raise ValueError(f"{ckpt} does not hold a run's 'config' and 'algo' state with 'w'.")
-    cfg = OmegaConf.create(state["config"])
+    cfg = _upgrade_config(OmegaConf.create(state["config"]))
     cfg = _apply_overrides(cfg, list(overrides))
     return cfg, state
+
+
+def _upgrade_config(cfg: DictConfig) -> DictConfig:
+    """A run's config from before task samplers took fields (``goals`` and ``size`` -> the field ``goal``)."""
+    tasks = cfg.get("tasks")
+    if tasks is not None and str(tasks.get("_target_", "")).endswith("FixedTaskSampler") and "goals" in tasks:
+        goals = tasks.goals
+        with open_dict(tasks):
+            del tasks["goals"]
+            tasks.pop("size", None)
+            tasks.goal = goals
+    return cfg
 
 
 def load_w(algo, w: TensorDictBase) -> None:

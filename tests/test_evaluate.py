@@ -95,3 +95,14 @@ def test_bad_inputs_say_how_to_fix_them(exact_run, tmp_path):
         evaluate_run(run, ["tasks=nope"])
     with pytest.raises(ValueError, match="do not fit this run's policy"):
         evaluate_run(run, ["policy.hidden=5", "eval.max_steps=1", "eval.repeats=1", f"eval.out={tmp_path}"])
+
+
+def test_a_run_config_from_before_samplers_took_fields_is_upgraded():
+    from omegaconf import OmegaConf
+
+    from memrl_trl.evaluate import _upgrade_config
+
+    old = OmegaConf.create({"tasks": {"_target_": "memrl_trl.envs.FixedTaskSampler", "goals": [[4, 4], [-4, 3]],
+                                      "size": 5}})
+    new = _upgrade_config(old)
+    assert dict(new.tasks) == {"_target_": "memrl_trl.envs.FixedTaskSampler", "goal": [[4, 4], [-4, 3]]}
