@@ -16,7 +16,7 @@ load of a shared machine hits every implementation alike):
   costs; it has no pure-torch counterpart.
 
 A ``sampling only`` block times one batch of the direct sampler against the pure-torch rollout, which separates
-the sampling from the gradient work. β = 0.05, λ = 1, α = 0.5, baseline ``"none"``: the values set the arithmetic,
+the sampling from the gradient work. β = 1e-4, λ = 1, α = 0.1, baseline ``"none"``: the values set the arithmetic,
 not the speed (every implementation does the same operations whatever they are).
 
 The throughput of pytorch-maml-rl's whole pipeline on this task, about 13k transitions/s, is quoted as a
@@ -59,7 +59,7 @@ from memrl_trl.meta import MEMRL  # noqa: E402
 from memrl_trl.modules.gaussian import make_gaussian_policy  # noqa: E402
 
 H, WIDTH, DEPTH = 100, 64, 2
-HYPER = dict(beta=0.05, lam=1.0, alpha=0.5, gamma=0.99)
+HYPER = dict(beta=1e-4, lam=1.0, alpha=0.1, gamma=0.99)   # small enough that w stays finite: no baseline
 IMPLS = ("torchrl/direct", "torchrl/collector", "pure-torch", "torchrl/direct+linear-baseline+normalized")
 SAMPLING = ("torchrl/direct", "pure-torch")
 COLORS = dict(zip(IMPLS, ("tab:orange", "tab:blue", "tab:green", "tab:purple")))
@@ -271,9 +271,9 @@ def notes(report: dict) -> list[str]:
     drift = report.get("drift")
     if drift:
         path = ", ".join(f"{d['max_abs_w']:.3g}" if d["finite"] else "non-finite" for d in drift)
-        out.append(f"Without that reset the parameters run away at these step sizes with the paper's estimator (no "
-                   f"baseline): max |w| after each of {len(drift)} successive meta-iterations (pure-torch, same "
-                   f"arithmetic as the project): {path}. The values are a workload, not a training setting.")
+        out.append(f"Without that reset, max |w| after each of {len(drift)} successive meta-iterations (pure-torch, "
+                   f"same arithmetic as the project; the step sizes are kept small so that the paper's estimator "
+                   f"with no baseline stays finite): {path}. The values are a workload, not a training setting.")
     share = s["K"] * smp["pure-torch"]["ms"] / pure["ms"]
     out.append(f"pure-torch spends about {share:.0%} of its meta-iteration sampling (K = {s['K']} rollouts of "
                f"{smp['pure-torch']['ms']:.1f} ms) and the rest on the K loss forward/backward passes; the batched "
