@@ -44,7 +44,7 @@ from tensordict import TensorDict, TensorDictBase
 from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.checkpoint import load_checkpoint
 from memrl_trl.envs.family import as_tasks, flat_task_fields
-from memrl_trl.evaluation import record_iterates
+from memrl_trl.evaluation import adaptation_iterates, curve_points
 from memrl_trl.stats import mean_ci95
 
 __all__ = ["adaptation_curve", "evaluate_run", "load_run", "load_w", "main", "parse_overrides", "random_init"]
@@ -74,19 +74,10 @@ def adaptation_curve(algo, source, tabular, goals, max_steps: int) -> torch.Tens
     goals = tasks["goal"]
     source.set_tasks(tasks)
     j_star = tabular.optimal_return(goals)
-    rows: list[torch.Tensor] = []
-
-    def exact(params: TensorDictBase) -> torch.Tensor:
-        with torch.no_grad():
-            return tabular.expected_return(tabular.policy_probs(algo.policy, params), goals) / j_star
-
-    with record_iterates(source, lambda p: rows.append(exact(p))):
-        result = algo.adapt(source, steps=max_steps)
-    rows = rows[:max_steps]            # θ^0 .. θ^{K'-1}: the points where the objective was drawn
-    rows.append(exact(result.theta))   # θ^{K'}
-    while len(rows) < max_steps + 1:   # every task stopped early: θ stays where it is
-        rows.append(rows[-1])
-    return torch.stack(rows)
+    points, _ = adaptation_iterates(algo, source, max_steps)
+    with torch.no_grad():
+        return torch.stack([tabular.expected_return(tabular.policy_probs(algo.policy, p), goals) / j_star
+                            for p in curve_points(points, max_steps)])
 
 
 def parse_overrides(overrides: list[str]) -> tuple[list[str], dict]:

@@ -30,7 +30,8 @@ from memrl_trl.exact.oracle import is_exact
 from memrl_trl.objectives.policy_gradient import sampled_return, valid_mask
 from memrl_trl.stats import mean_ci95, t975
 
-__all__ = ["ExactEvaluator", "SampledEvaluator", "episode_returns", "isolated_stream", "record_iterates"]
+__all__ = ["ExactEvaluator", "SampledEvaluator", "adaptation_iterates", "curve_points", "episode_returns",
+           "isolated_stream", "record_iterates"]
 
 
 @contextlib.contextmanager
@@ -92,7 +93,7 @@ def episode_returns(batch: TensorDictBase, gamma: float, discounted: bool = True
     return reward.sum(-1)
 
 
-def _iterates(algo, sampler, steps: int | None):
+def adaptation_iterates(algo, sampler, steps: int | None):
     """(θ^0, ..., θ^K', the adaptation result) of one adaptation of ``algo`` from its w on ``sampler``'s tasks."""
     seen: list[TensorDictBase] = []
     # clone: inner solvers update θ in place, so the recorded tensors would all end up as the last iterate
@@ -103,7 +104,7 @@ def _iterates(algo, sampler, steps: int | None):
     return points, result
 
 
-def _curve_points(points: list[TensorDictBase], K: int) -> list[TensorDictBase]:
+def curve_points(points: list[TensorDictBase], K: int) -> list[TensorDictBase]:
     """θ^k for k = 0..K; a solve that stopped early (the ν rule) stays at its last iterate."""
     return (points + [points[-1]] * (K + 1 - len(points)))[: K + 1]
 
@@ -222,7 +223,7 @@ class ExactEvaluator(_Evaluator):
     def _draw(self, algo, sampler, tasks, K: int, first: bool) -> dict:
         # The order of random draws is that of the evaluation before evaluators existed (the adaptation, then
         # one batch of θ̃), so draw 0 reproduces those numbers exactly.
-        points, result = _iterates(algo, sampler, K)
+        points, result = adaptation_iterates(algo, sampler, K)
         with torch.no_grad():
             probs = self.tabular.policy_probs(self.policy, result.theta)
             out = {"adapted_return": self.tabular.expected_return(probs, tasks["goal"]),
@@ -230,7 +231,7 @@ class ExactEvaluator(_Evaluator):
                                                           for _ in range(self.batches)]).mean(0),
                    "inner_steps": result.steps.float()}
             if self.curve:
-                out["curve"] = torch.stack([self._returns(p, tasks) for p in _curve_points(points, K)])
+                out["curve"] = torch.stack([self._returns(p, tasks) for p in curve_points(points, K)])
             if first:
                 out["paths"] = [self.tabular.greedy_path(p).int().tolist() for p in probs]
         return out
@@ -309,9 +310,9 @@ class SampledEvaluator(_Evaluator):
         return scores, batches[0]
 
     def _draw(self, algo, sampler, tasks, K: int, first: bool) -> dict:
-        points, result = _iterates(algo, sampler, K)
+        points, result = adaptation_iterates(algo, sampler, K)
         ks = list(range(K + 1)) if self.curve else [0, K]
-        full = _curve_points(points, K)
+        full = curve_points(points, K)
         scored = {}
         with torch.no_grad():
             for k in ks:

@@ -25,7 +25,7 @@ from tqdm.auto import tqdm
 
 from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.checkpoint import load_checkpoint, save_checkpoint
-from memrl_trl.envs.family import env_facts, random_generators, task_index
+from memrl_trl.envs.family import env_facts, flat_task_fields, random_generators, task_index
 from memrl_trl.objectives.policy_gradient import sampled_return
 from memrl_trl.plotting import plot_inner_step_curves, plot_learning_curve
 
@@ -248,8 +248,7 @@ def _summary(run: _Run, wall_time: float) -> dict:
     """The run's summary: per evaluation task its parameters and returns, and the means over tasks."""
     ev = run.parts["evaluator"]
     last, first = run.history[-1], run.history[0]
-    fields = list(run.parts["eval_tasks"].keys(True, True))
-    fields = [f if isinstance(f, str) else ".".join(f) for f in fields]
+    fields = list(flat_task_fields(run.parts["eval_tasks"]))      # the entry's task fields, named as it names them
     keys = [k for k in ev.per_task_keys + tuple(k + "_ci95" for k in ev.per_task_keys) if k in last]
     n = len(last[ev.headline])
     tasks = [{key: last[key][i] for key in fields + keys} for i in range(n)]
