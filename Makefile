@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	# torch first and pinned: this takes the CPU build, where a bare `torch` requirement could pull
 	# a multi-GB CUDA build as a side effect of installing the project.
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet -e ".[dev,metaworld]"
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -1,6 +1,8 @@
 """Every meta-algorithm runs on every task family through train(cfg), at tiny sizes: the paper's grid (exact
-evaluation), 2-D point navigation (Gaussian MLP, sampled evaluation) and a user's own env outside the package
-(examples/velocity_env.py: early termination, a plain nn.Module actor, TorchRL's Collector)."""
+evaluation), 2-D point navigation (Gaussian MLP, sampled evaluation), the MuJoCo locomotion families
+(HalfCheetah-Vel, HalfCheetah-Dir, Ant-Dir with its early termination; TorchRL's Collector over one gymnasium
+vector env) and a user's own env outside the package (examples/velocity_env.py: early termination, a plain
+nn.Module actor)."""
 
 import json
 import math
@@ -17,6 +19,14 @@ FAMILIES = {
     "grid": ["env.num_trajectories=3", "env.horizon=6", "policy.hidden=8"],
     "point_nav": ["experiment=point_nav", "algo.meta_batch_size=3", "env.num_trajectories=4", "env.horizon=8",
                   "tasks.num_eval_tasks=3", "policy.hidden=8", "evaluator.episodes=4", "inner.steps=2"],
+    "cheetah_vel": ["experiment=cheetah_vel", "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
+                    "tasks.num_eval_tasks=2", "policy.hidden=8", "evaluator.episodes=2"],
+    "cheetah_dir": ["experiment=cheetah_dir", "env.num_trajectories=2", "env.horizon=8", "policy.hidden=8",
+                    "evaluator.episodes=2"],
+    # Ant's healthy range made narrow, so that episodes end early (the estimator masks the steps after)
+    "ant_dir": ["env=ant_dir", "tasks=direction", "policy=gaussian_mlp", "evaluator=sampled",
+                "sampler_backend=collector", "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
+                "policy.hidden=8", "+env.healthy_z_range=[0.2,0.75]"],
     "user_env": [f"hydra.searchpath=[file://{ROOT / 'examples' / 'conf'}]", "env=velocity", "tasks=velocity",
                  "policy=plain_gaussian", "evaluator=sampled", "algo.meta_batch_size=3", "env.num_trajectories=4",
                  "env.horizon=10", "tasks.num_eval_tasks=2"],

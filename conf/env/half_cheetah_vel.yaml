@@ -1,0 +1,11 @@
+# HalfCheetah-Vel (MAML, ProMP, pytorch-maml-rl) on gymnasium's HalfCheetah-v5: run at a target velocity,
+# r = -|v_x - v_goal| - 0.05‖a‖². All B·D sub-envs step in one process (one gymnasium SyncVectorEnv, built once);
+# num_tasks and seed are filled in by the trainer. Needs sampler_backend=collector (the simulator's state is not
+# the observation, so the direct backend's transition() does not exist).
+_target_: memrl_trl.envs.HalfCheetahVelEnv
+_partial_: true
+num_trajectories: 10   # D: trajectories per task and inner step (the peers: 20)
+horizon: 100           # H (the peers: 100)
+action_scale: 10.0     # the simulator receives clip(a / 10, -1, 1), as the peers
+ctrl_cost_weight: 0.05 # weight of ‖a‖² (the peers: 0.05; gymnasium's HalfCheetah-v5 default: 0.1)
+device: ${device}

@@ -1,0 +1,35 @@
+# @package _global_
+# HalfCheetah-Dir (MAML, ProMP, pytorch-maml-rl) on gymnasium's HalfCheetah-v5, reduced to train in about 15
+# minutes on a 2-core CPU: both directions d = ±1 x 50 trajectories x H = 100 per batch (the peers: 40 tasks
+# drawn from the two directions x 20 x 100), a 64 x 64 tanh Gaussian MLP with a learned log-std (initial std 1,
+# actions scaled by 10 as the peers), γ = 0.99, the linear feature baseline and normalised advantages, inner steps of size 0.1.
+# The peers' sizes are one override away:
+#   python train.py experiment=cheetah_dir env.num_trajectories=400 iterations=500
+# (the same 80k transitions per batch, split over the two directions). Values that belong to one algorithm are in
+# per_algo/cheetah_dir/<algo>.yaml. Results: docs/results/cheetah_dir.md.
+defaults:
+  - override /env: half_cheetah_dir
+  - override /tasks: direction
+  - override /policy: gaussian_mlp
+  - override /evaluator: sampled
+
+gamma: 0.99
+iterations: 300            # MEMRL's meta-iterations (K = 3 batches of 10k transitions each)
+eval_interval: 50
+checkpoint_interval: 10
+sampler_backend: collector # a simulator: the direct backend's transition() does not exist
+env:
+  num_trajectories: 50     # D: 2 x 50 = 100 episodes per batch, as cheetah_vel's 10 x 10
+evaluator:
+  repeats: 2               # adaptation draws per direction (two directions leave nothing to hold out)
+  episodes: 25             # fresh episodes per direction and inner step k
+algo:
+  meta_batch_size: 2       # both directions in every meta-batch (the peers: 40 draws from the two)
+  baseline: linear         # the peers' LinearFeatureBaseline (fitted leave-one-trajectory-out here)
+  normalize_advantages: true
+  meta_optimizer:          # Adam on each method's meta-direction (pytorch-maml-rl: TRPO with max KL 0.01)
+    _target_: torch.optim.Adam
+    _partial_: true
+inner:
+  steps: 1                 # K = 1 for the MAML-style methods (the peers: 1)
+  beta: 0.1                # the inner step size (the peers: 0.1)
