@@ -24,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from memrl_trl.adaptation.sampling import TrajectorySampler
-from memrl_trl.checkpoint import load_checkpoint, save_checkpoint
+from memrl_trl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from memrl_trl.envs.family import env_facts, flat_task_fields, random_generators, task_index
 from memrl_trl.objectives.policy_gradient import sampled_return
 from memrl_trl.plotting import plot_inner_step_curves, plot_learning_curve
@@ -293,7 +293,11 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
     wall_before = 0.0
 
     if cfg.resume and run.ckpt_path.exists():
-        state = load_checkpoint(run.ckpt_path)
+        try:
+            state = load_checkpoint(run.ckpt_path)
+        except CheckpointError as err:
+            raise CheckpointError(f"{err} To start this run afresh instead, pass resume=false or another "
+                                  "hydra.run.dir.") from None
         run.load(state)
         wall_before = state.get("wall_time_s", 0.0)
         _truncate_csv_logs(out / "metrics", run.iteration)

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from memrl_trl import trainer
+from memrl_trl.checkpoint import load_checkpoint
 from memrl_trl.evaluate import adaptation_curve, evaluate_run, parse_overrides
 from memrl_trl.exact import ExactOracle, TabularGrid
 from tests.helpers import ROOT, TINY, compose_cfg
@@ -43,7 +44,7 @@ def test_every_point_is_the_exact_return_after_k_steps_of_adapt(exact_run):
     parts = trainer.build(cfg)
     algo, goals = parts["algo"], parts["eval_tasks"]["goal"]
     tab = parts["eval_env"].exact_model(cfg.gamma)
-    algo.load_state_dict(torch.load(run / "checkpoints" / "last.pt", weights_only=False)["algo"])
+    algo.load_state_dict(load_checkpoint(run / "checkpoints" / "last.pt")["algo"])
     oracle = ExactOracle(TabularGrid.from_env(parts["eval_env"], cfg.gamma), algo.policy, num_tasks=len(goals))
     curve = adaptation_curve(algo, oracle, tab, goals, max_steps=3)
     j_star = tab.optimal_return(goals)
@@ -91,7 +92,7 @@ def test_bad_inputs_say_how_to_fix_them(exact_run, tmp_path):
         parse_overrides(["eval.step=3"])
     with pytest.raises(ValueError, match="not key=value"):
         parse_overrides(["tasks"])
-    with pytest.raises(ValueError, match="no conf/tasks/nope.yaml; options: paper, point_navigation, uniform"):
+    with pytest.raises(ValueError, match=r"no conf/tasks/nope\.yaml; options: .*paper, point_navigation, uniform"):
         evaluate_run(run, ["tasks=nope"])
     with pytest.raises(ValueError, match="do not fit this run's policy"):
         evaluate_run(run, ["policy.hidden=5", "eval.max_steps=1", "eval.repeats=1", f"eval.out={tmp_path}"])
