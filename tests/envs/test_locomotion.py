@@ -38,7 +38,7 @@ def _actions(env, generator):
 
 @pytest.mark.parametrize("velocities", [[0.0, 1.7]])
 def test_cheetah_vel_reward_from_the_simulator_state(velocities):
-    env = HalfCheetahVelEnv(num_tasks=2, num_trajectories=3, horizon=20, seed=0)
+    env = HalfCheetahVelEnv(num_tasks=2, num_trajectories=3, horizon=20, seed=0, simulator="gymnasium")
     env.set_task({"velocity": velocities})
     td = env.reset()
     gen = torch.Generator().manual_seed(1)
@@ -55,7 +55,7 @@ def test_cheetah_vel_reward_from_the_simulator_state(velocities):
 
 
 def test_cheetah_dir_reward_and_observation_from_the_simulator_state():
-    env = HalfCheetahDirEnv(num_tasks=2, num_trajectories=2, horizon=20, seed=3)
+    env = HalfCheetahDirEnv(num_tasks=2, num_trajectories=2, horizon=20, seed=3, simulator="gymnasium")
     env.set_task(TensorDict(direction=torch.tensor([[-1.0], [1.0]]), batch_size=[2]))
     td = env.reset()
     gen = torch.Generator().manual_seed(2)
@@ -71,6 +71,45 @@ def test_cheetah_dir_reward_and_observation_from_the_simulator_state():
         obs = np.concatenate([sim.data.qpos[1:], sim.data.qvel])
         np.testing.assert_allclose(out["next", "observation"][1, 1].numpy(), obs, rtol=1e-6, atol=1e-6)
         td = out["next"]
+
+
+@pytest.mark.parametrize("cls, field, values", [(HalfCheetahVelEnv, "velocity", [0.4, 1.9]),
+                                                 (HalfCheetahDirEnv, "direction", [-1.0, 1.0])])
+def test_rollout_simulator_matches_gymnasium_and_its_rewards_follow_from_its_physics_states(cls, field, values):
+    """simulator=rollout (one mujoco.rollout call per step for all sub-envs) against gymnasium's own step: the same
+    observations and rewards bit for bit until the constraint solver's warm start (which rollout does not carry
+    between calls) first matters, then equally valid physics that drift apart chaotically."""
+    rolls = []
+    for sim in ("gymnasium", "rollout"):
+        env = cls(num_tasks=2, num_trajectories=2, horizon=40, seed=4, simulator=sim)
+        env.set_task({field: values})
+        torch.manual_seed(0)
+        rolls.append(env.rollout(40, break_when_any_done=False))
+    gym_roll, fast = rolls
+    assert env.simulator == "rollout"
+    for key in (("next", "observation"), ("next", "reward")):
+        assert torch.equal(gym_roll[key][:, :, :20], fast[key][:, :, :20])
+        assert (gym_roll[key] - fast[key]).abs().max() < 1e-3
+    # the reward recomputed from the physics states the env keeps (time, qpos, qvel): x_velocity = Δqpos[0] / dt
+    td = env.reset()
+    before = env._physics.copy()
+    td["action"] = _actions(env, torch.Generator().manual_seed(3))
+    out = env.step(td)
+    a = np.clip(td["action"].reshape(4, -1).double().numpy() / 10.0, -1, 1)
+    v = (env._physics[:, 1] - before[:, 1]) / env._sims[0].dt
+    task = np.repeat(values, 2)
+    forward = -np.abs(v - task) if field == "velocity" else task * v
+    np.testing.assert_allclose(out["next", "reward"].reshape(4).numpy(), forward - 0.05 * (a ** 2).sum(-1),
+                               rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(out["next", "observation"].reshape(4, -1).numpy(),
+                               np.concatenate([env._physics[:, 2:10], env._physics[:, 10:19]], axis=1), rtol=1e-6)
+
+
+def test_rollout_simulator_is_refused_where_the_state_does_not_give_the_reward():
+    with pytest.raises(ValueError, match=r"env\.simulator=rollout is not available for AntDirEnv"):
+        AntDirEnv(num_tasks=1, num_trajectories=1, simulator="rollout")
+    with pytest.raises(ValueError, match=r"env\.simulator must be auto, gymnasium or rollout; got 'mjx'"):
+        HalfCheetahVelEnv(num_tasks=1, num_trajectories=1, simulator="mjx")
 
 
 def test_ant_dir_reward_from_the_simulator_state():
@@ -171,3 +210,51 @@ def test_no_mujoco_log_file_is_written(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     HalfCheetahDirEnv(num_tasks=1, num_trajectories=1, horizon=2).rollout(2)
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("family", ["cheetah_vel", "ant_dir"])
+def test_resume_after_interrupt_equals_uninterrupted(tmp_path, monkeypatch, family):
+    """A run interrupted mid-iteration and resumed ends with the same w, bit for bit: the sub-envs' reset noise
+    comes from the checkpointed env.rng (Ant-Dir: with early terminations and partial resets)."""
+    from memrl_trl import trainer
+    from memrl_trl.checkpoint import load_checkpoint
+    from memrl_trl.meta import MEMRL
+    from tests.helpers import compose_cfg
+
+    sizes = ["iterations=4", "eval_interval=2", "checkpoint_interval=1", "progress=false", "logger=none",
+             "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=12", "policy.hidden=8",
+             "evaluator.repeats=1", "evaluator.episodes=2", "inner.steps=2"]
+    family_overrides = {
+        "cheetah_vel": ["experiment=cheetah_vel", "tasks.num_eval_tasks=2"],
+        "ant_dir": ["env=ant_dir", "tasks=direction", "policy=gaussian_mlp", "evaluator=sampled",
+                    "sampler_backend=collector", "+env.healthy_z_range=[0.2,0.75]",
+                    "+algo.meta_optimizer._target_=torch.optim.Adam", "+algo.meta_optimizer._partial_=true"],
+    }[family]
+    overrides = [*family_overrides, *sizes]
+    full = trainer.train(compose_cfg(overrides), tmp_path / "full")
+    calls, step = {"n": 0}, MEMRL.step
+
+    def interrupted_step(self, sampler):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return step(self, sampler)
+
+    monkeypatch.setattr(MEMRL, "step", interrupted_step)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.train(compose_cfg(overrides), tmp_path / "resumed")
+    assert load_checkpoint(tmp_path / "resumed" / "checkpoints" / "last.pt")["iteration"] == 2
+    monkeypatch.setattr(MEMRL, "step", step)
+    resumed = trainer.train(compose_cfg(overrides), tmp_path / "resumed")
+    w = [load_checkpoint(tmp_path / run / "checkpoints" / "last.pt")["algo"]["w"] for run in ("full", "resumed")]
+    assert all(torch.equal(a, b) for a, b in zip(_leaves(w[0]), _leaves(w[1])))
+    drop = ("wall_time_s",)
+    assert {k: v for k, v in full.items() if k not in drop} == {k: v for k, v in resumed.items() if k not in drop}
+
+
+def _leaves(tree):
+    """The tensors of a nested dict / TensorDict, in key order."""
+    if isinstance(tree, torch.Tensor):
+        return [tree]
+    items = tree.items() if not hasattr(tree, "keys") else ((k, tree[k]) for k in sorted(tree.keys()))
+    return [t for _, v in items for t in _leaves(v)]
