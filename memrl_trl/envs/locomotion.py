@@ -1,9 +1,11 @@
 """MuJoCo meta-RL task families (HalfCheetah-Vel, HalfCheetah-Dir, Ant-Dir) as one batched TorchRL env each.
 
 One env runs the ``[num_tasks, num_trajectories]`` sub-envs of a meta-batch in a single process: a gymnasium
-``SyncVectorEnv`` of B·D MuJoCo envs, autoreset disabled, built once. Every step passes all B·D actions to it in
-one call and returns one TensorDict, so the policy is evaluated once per step for all sub-envs, each task row
-with its own adapted parameters (the task-batched policies of :mod:`memrl_trl.modules`). Changing tasks
+``SyncVectorEnv`` of B·D MuJoCo envs, autoreset disabled, built once. Every step passes all B·D actions in one call
+(to MuJoCo's C ``mujoco.rollout`` for the HalfCheetahs, which advances every sub-env's physics state without a
+Python loop; to the vector env's ``step`` otherwise) and returns one TensorDict, so the policy is evaluated once per
+step for all sub-envs, each task row with its own adapted parameters (the task-batched policies of
+:mod:`memrl_trl.modules`). Changing tasks
 (``set_task``) rebuilds nothing: each sub-env's gymnasium env gets its task through its ``set_task`` at the next
 reset (:mod:`memrl_trl.envs.gym_locomotion`).
 
@@ -110,16 +112,16 @@ class MujocoTaskEnv(EnvBase):
                  tasks: TensorDictBase | Mapping | None = None, device: str | torch.device = "cpu",
                  seed: int | None = None, simulator: str = "auto", **env_kwargs):
         B = _int_at_least_one(num_tasks, "num_tasks")
+        D = _int_at_least_one(num_trajectories, "num_trajectories")
+        self.horizon = _int_at_least_one(horizon, "horizon")
+        if not isinstance(action_scale, numbers.Real) or not math.isfinite(action_scale) or not action_scale > 0:
+            raise ValueError(f"env.action_scale must be a finite number > 0 (the peers use 10); got {action_scale!r}.")
         fast = type(self)._state_outputs is not MujocoTaskEnv._state_outputs
         if simulator not in ("auto", "gymnasium", "rollout"):
             raise ValueError(f"env.simulator must be auto, gymnasium or rollout; got {simulator!r}.")
         if simulator == "rollout" and not fast:
             raise ValueError(f"env.simulator=rollout is not available for {type(self).__name__} (its observation or "
                              "reward needs more than the physics state); use env.simulator=gymnasium or auto.")
-        D = _int_at_least_one(num_trajectories, "num_trajectories")
-        self.horizon = _int_at_least_one(horizon, "horizon")
-        if not isinstance(action_scale, numbers.Real) or not math.isfinite(action_scale) or not action_scale > 0:
-            raise ValueError(f"env.action_scale must be a finite number > 0 (the peers use 10); got {action_scale!r}.")
         super().__init__(device=device, batch_size=torch.Size([B, D]))
         self.action_scale = float(action_scale)
         self.env_kwargs = dict(env_kwargs)
