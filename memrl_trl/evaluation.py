@@ -8,7 +8,9 @@ to 0.07 on the grid), and scores the iterates θ^0 = w, θ^1, ..., θ^K of each 
   and the optimal J*_i by value iteration (the env's ``exact_model``), so ``normalized_*`` returns J_i / J*_i;
 * :class:`SampledEvaluator` (``evaluator=sampled``, any family): the discounted Σ_h γ^h r_h and undiscounted
   Σ_h r_h returns of ``episodes`` fresh episodes per task, with Student-t 95% confidence intervals (over the R
-  draws, or over the episodes when R = 1). Nothing is called "normalized": no optimum is known.
+  draws, or over the episodes when R = 1). Nothing is called "normalized": no optimum is known. Families whose
+  batches carry ``("next", "success")`` (Meta-World) also get the success rate of w and of θ̃ (an episode
+  succeeds if any of its steps does).
 
 Both are called as ``evaluator(algo, sampler, tasks, iteration)`` and return one JSON-ready entry (per-task
 lists, ``mean`` over tasks, per-draw values under ``draws``, and the ``curve`` of returns against the inner step
@@ -31,7 +33,7 @@ from memrl_trl.objectives.policy_gradient import sampled_return, valid_mask
 from memrl_trl.stats import mean_ci95, t975
 
 __all__ = ["ExactEvaluator", "SampledEvaluator", "adaptation_iterates", "curve_points", "episode_returns",
-           "isolated_stream", "record_iterates"]
+           "episode_successes", "isolated_stream", "record_iterates"]
 
 
 @contextlib.contextmanager
@@ -91,6 +93,21 @@ def episode_returns(batch: TensorDictBase, gamma: float, discounted: bool = True
     if discounted:
         reward = reward * gamma ** torch.arange(bs[-1], dtype=reward.dtype, device=reward.device)
     return reward.sum(-1)
+
+
+def episode_successes(batch: TensorDictBase) -> torch.Tensor | None:
+    """Whether each episode of a ``[*T, D, H]`` batch succeeded, ``[*T, D]`` (1.0 or 0.0): ``("next", "success")``
+    > 0 at any step up to and including its first done (later steps belong to the next episode); ``None`` for a
+    batch without a success key."""
+    success = batch.get(("next", "success"), None)
+    if success is None:
+        return None
+    bs = batch.batch_size
+    hit = success.reshape(bs) > 0
+    done = batch.get(("next", "done"), None)
+    if done is not None:
+        hit = hit & valid_mask(done.reshape(bs))
+    return hit.any(-1).to(torch.float32)
 
 
 def adaptation_iterates(algo, sampler, steps: int | None):
@@ -286,15 +303,22 @@ class SampledEvaluator(_Evaluator):
             (w) and k = K (θ̃).
 
     Per task: ``sampled_meta_return`` and ``sampled_adapted_return`` (discounted), ``sampled_undiscounted_*``,
-    each with its ``*_ci95`` [low, high], ``inner_steps``, and the ``curve`` of both returns against k.
+    each with its ``*_ci95`` [low, high], ``inner_steps``, and the ``curve`` of both returns against k. When the
+    env's batches carry ``("next", "success")``, also the success rates ``sampled_meta_success`` and
+    ``sampled_adapted_success`` (share of episodes that succeed, :func:`episode_successes`), with their CIs and
+    curve (``sampled_success``).
     """
 
     name = "sampled"
     headline = "sampled_adapted_return"
     per_task_logs = ("sampled_adapted_return", "sampled_meta_return")
     per_task_keys = ("sampled_meta_return", "sampled_adapted_return", "sampled_undiscounted_meta_return",
-                     "sampled_undiscounted_adapted_return", "inner_steps")
+                     "sampled_undiscounted_adapted_return", "sampled_meta_success", "sampled_adapted_success",
+                     "inner_steps")
     _METRICS = (("sampled_return", True), ("sampled_undiscounted_return", False))
+    #: each score's entry key, for w ("meta") and θ̃ ("adapted"); success only when the batches carry it
+    _KEYS = {"sampled_return": "sampled_{}_return", "sampled_undiscounted_return": "sampled_undiscounted_{}_return",
+             "sampled_success": "sampled_{}_success"}
 
     def __init__(self, env, policy, gamma: float, repeats: int = 3, episodes: int | None = None, seed: int = 0,
                  curve: bool = True):
@@ -307,6 +331,9 @@ class SampledEvaluator(_Evaluator):
         batches = [sampler.sample(params) for _ in range(self.batches)]
         scores = {name: torch.cat([episode_returns(b, self.gamma, disc) for b in batches], dim=-1)
                   for name, disc in self._METRICS}
+        successes = [episode_successes(b) for b in batches]
+        if successes[0] is not None:
+            scores["sampled_success"] = torch.cat(successes, dim=-1)
         return scores, batches[0]
 
     def _draw(self, algo, sampler, tasks, K: int, first: bool) -> dict:
@@ -329,11 +356,10 @@ class SampledEvaluator(_Evaluator):
         n = len(draws[0]["inner_steps"])
         out: dict = {"repeats": R, "episodes": int(draws[0]["scores"][0]["sampled_return"].shape[-1])}
         means: dict = {}
-        for name, _ in self._METRICS:
-            label = name.replace("sampled_", "")           # "return" or "undiscounted_return"
+        for name in [metric for metric in self._KEYS if metric in draws[0]["scores"][0]]:
             per_draw = {k: torch.stack([d["scores"][k][name] for d in draws]) for k in ks}   # [R, N, episodes]
             for which, k in (("meta", 0), ("adapted", K)):
-                key = f"sampled_{label.replace('return', which + '_return')}"
+                key = self._KEYS[name].format(which)
                 x = per_draw[k]
                 out[key] = x.mean((0, 2)).tolist()
                 out[key + "_ci95"] = [_ci(x[:, i]) for i in range(n)]

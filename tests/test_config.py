@@ -13,8 +13,23 @@ def test_the_design_cards_groups_exist():
     assert {"env", "tasks", "policy", "algo", "inner", "logger", "experiment"} <= set(GROUPS)
 
 
-#: options that belong to the point-navigation family compose with its preset (the grid is the default family)
-POINT_FAMILY = {("env", "point_navigation"), ("tasks", "point_navigation"), ("policy", "gaussian_mlp")}
+#: options that belong to another family than the grid (the default) compose with that family's preset or options
+SMALL_SAMPLED = ["policy=gaussian_mlp", "evaluator=sampled", "sampler_backend=collector", "algo.meta_batch_size=1",
+                 "env.num_trajectories=1"]
+FAMILY = {
+    **dict.fromkeys([("env", "point_navigation"), ("tasks", "point_navigation"), ("policy", "gaussian_mlp")],
+                    ["experiment=point_nav"]),
+    ("env", "half_cheetah_vel"): ["experiment=cheetah_vel", "algo.meta_batch_size=1", "env.num_trajectories=1",
+                                  "tasks.num_eval_tasks=1"],
+    ("tasks", "half_cheetah_vel"): ["experiment=cheetah_vel", "algo.meta_batch_size=1", "env.num_trajectories=1",
+                                    "tasks.num_eval_tasks=1"],
+    ("env", "half_cheetah_dir"): ["experiment=cheetah_dir", "env.num_trajectories=1"],
+    ("tasks", "direction"): ["experiment=cheetah_dir", "env.num_trajectories=1"],
+    ("env", "ant_dir"): ["tasks=direction", *SMALL_SAMPLED],
+    # every Meta-World sub-env costs about 20 MB and 0.2 s to build: one task, one trajectory
+    ("env", "metaworld_ml1"): ["tasks=metaworld_ml1", *SMALL_SAMPLED, "tasks.num_eval_tasks=1"],
+    ("tasks", "metaworld_ml1"): ["env=metaworld_ml1", *SMALL_SAMPLED, "tasks.num_eval_tasks=1"],
+}
 
 
 @pytest.mark.parametrize("group, option", CASES, ids=[f"{g}={o}" for g, o in CASES])
@@ -23,7 +38,7 @@ def test_every_config_composes_and_builds(group, option):
         pytest.skip("sweep configs are exercised by -m runs")
     if group == "per_algo":
         pytest.skip("per-algorithm preset values are composed by their experiment (test_presets.py)")
-    family = ["experiment=point_nav"] if (group, option) in POINT_FAMILY else []
+    family = FAMILY.get((group, option), [])
     cfg = compose_cfg([*family, f"{group}={option}"])
     OmegaConf.to_container(cfg, resolve=True)           # every interpolation resolves
     if group == "logger":

@@ -1,8 +1,8 @@
 """Every meta-algorithm runs on every task family through train(cfg), at tiny sizes: the paper's grid (exact
 evaluation), 2-D point navigation (Gaussian MLP, sampled evaluation), the MuJoCo locomotion families
 (HalfCheetah-Vel, HalfCheetah-Dir, Ant-Dir with its early termination; TorchRL's Collector over one gymnasium
-vector env) and a user's own env outside the package (examples/velocity_env.py: early termination, a plain
-nn.Module actor)."""
+vector env), Meta-World's ML1 (with success rates) and a user's own env outside the package
+(examples/velocity_env.py: early termination, a plain nn.Module actor)."""
 
 import json
 import math
@@ -27,6 +27,9 @@ FAMILIES = {
     "ant_dir": ["env=ant_dir", "tasks=direction", "policy=gaussian_mlp", "evaluator=sampled",
                 "sampler_backend=collector", "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
                 "policy.hidden=8", "+env.healthy_z_range=[0.2,0.75]"],
+    "metaworld_ml1": ["env=metaworld_ml1", "tasks=metaworld_ml1", "policy=gaussian_mlp", "evaluator=sampled",
+                      "sampler_backend=collector", "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
+                      "tasks.num_eval_tasks=2", "policy.hidden=8", "evaluator.episodes=2"],
     "user_env": [f"hydra.searchpath=[file://{ROOT / 'examples' / 'conf'}]", "env=velocity", "tasks=velocity",
                  "policy=plain_gaussian", "evaluator=sampled", "algo.meta_batch_size=3", "env.num_trajectories=4",
                  "env.horizon=10", "tasks.num_eval_tasks=2"],
@@ -52,6 +55,8 @@ def test_every_algorithm_runs_on_every_family(tmp_path, algo, family):
         assert lo <= summary["sampled_adapted_return_mean"] <= hi
     if family == "point_nav":
         assert (tmp_path / "figures" / "trajectories.png").exists()
+    if family == "metaworld_ml1":
+        assert 0 <= summary["sampled_adapted_success_mean"] <= 1
 
 
 @pytest.mark.parametrize("overrides, match", [
