@@ -29,6 +29,7 @@ FAMILY = {
     # every Meta-World sub-env costs about 20 MB and 0.2 s to build: one task, one trajectory
     ("env", "metaworld_ml1"): ["tasks=metaworld_ml1", *SMALL_SAMPLED, "tasks.num_eval_tasks=1"],
     ("tasks", "metaworld_ml1"): ["env=metaworld_ml1", *SMALL_SAMPLED, "tasks.num_eval_tasks=1"],
+    ("experiment", "ml1_reach"): ["algo.meta_batch_size=1", "env.num_trajectories=1", "tasks.num_eval_tasks=1"],
 }
 
 
@@ -38,8 +39,7 @@ def test_every_config_composes_and_builds(group, option):
         pytest.skip("sweep configs are exercised by -m runs")
     if group == "per_algo":
         pytest.skip("per-algorithm preset values are composed by their experiment (test_presets.py)")
-    family = FAMILY.get((group, option), [])
-    cfg = compose_cfg([*family, f"{group}={option}"])
+    cfg = compose_cfg([f"{group}={option}", *FAMILY.get((group, option), [])])
     OmegaConf.to_container(cfg, resolve=True)           # every interpolation resolves
     if group == "logger":
         if cfg.logger is not None:

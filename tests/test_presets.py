@@ -142,3 +142,26 @@ def test_point_nav_script_quick(tmp_path):
     assert "| method | k=0 (before adaptation) |" in md and f"k={K} = K" in md and "--quick" in md
     assert (out / "point_nav_quick.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not (ROOT / "docs" / "results" / "point_nav_quick.json").exists()
+
+
+@pytest.mark.slow
+def test_cheetah_vel_script_quick(tmp_path):
+    """experiments/presets.py on a MuJoCo preset: the rows, the locomotion targets and the peers' budget line."""
+    out = tmp_path / "out"
+    run_script(tmp_path, "experiments/presets.py", "--preset", "cheetah_vel", "--quick", "--out", str(out),
+               timeout=300)
+    data = json.loads((out / "cheetah_vel_quick.json").read_text())
+    K = compose_cfg(["experiment=cheetah_vel", "algo=memrl"]).inner.steps
+    assert data["preset"] == "cheetah_vel" and data["algos"] == ["memrl", "fomaml", "multitask"] and data["K"] == K
+    assert {"random init", "memrl (own adaptation)", "multitask (own adaptation)"} <= set(data["rows"])
+    for row in data["rows"].values():
+        mean, (lo, hi) = row["sampled_undiscounted_return_mean"], row["sampled_undiscounted_return_ci95"]
+        assert len(mean) == K + 1 and all(a <= m <= b for a, m, b in zip(lo, mean, hi))
+    targets = {t["key"]: t for t in data["targets"]}
+    assert set(targets) == {"i_memrl_above_its_k0", "ii_memrl_above_multitask", "iii_memrl_above_random_init"}
+    memrl = data["rows"]["memrl (own adaptation)"]["sampled_undiscounted_return_mean"]
+    assert targets["i_memrl_above_its_k0"]["met"] == (memrl[K] > memrl[0])    # the verdict follows the numbers
+    assert all(t["clearly"] is None for t in targets.values())                 # one seed: no CI, nothing "clear"
+    # equal budgets, and the honest distance to the peers' 80M transitions
+    assert len(set(data["budget"]["transitions"])) == 1 and data["budget"]["peers"] == 80_000_000
+    assert (out / "cheetah_vel_quick.md").read_text().count("Budget") == 1
