@@ -17,8 +17,11 @@ seed: 0
 gamma: 0.99                # discount γ of every task's return J_i
 iterations: 120            # meta-iterations T (the paper's Figure 1 shows t = 120)
 eval_interval: 10          # evaluation on the evaluation tasks every N iterations (and at t = 0 and T)
-checkpoint_interval: 10    # checkpoints/last.pt every N iterations (and at the end, and on Ctrl-C)
-resume: true               # a run dir that holds a checkpoint continues from it
+checkpoint_interval: 10    # checkpoints/last.pt every N iterations (and after t = 0, at the end, on SIGINT/SIGTERM)
+resume: true               # a run dir that holds a checkpoint continues from it; false (or no checkpoint) starts
+                           # afresh and moves an earlier run's outputs to previous/<time>/
+on_nonfinite: stop         # a NaN/Inf in w, θ̃, a gradient or a loss: stop (exit code 3; the checkpoint keeps the
+                           # last finite iteration), or skip that meta-iteration (w stays; 5 in a row stop the run)
 progress: true             # tqdm progress bar on stderr
 exact: false               # true: inner and outer gradients from the exact DP objective J_i (tabular families)
                            # instead of sampled trajectories, to compare algorithms free of sampling noise

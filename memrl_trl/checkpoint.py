@@ -13,7 +13,9 @@ whose pickle would run code is refused with an error that names it. Checkpoints 
 TensorDict objects; they are refused too, with the fix: ``python -m memrl_trl.checkpoint convert PATH --trust``
 rewrites one in format 2 (see :func:`convert_checkpoint`).
 
-A run interrupted at any moment leaves either the old or the new file, never half of one.
+A run interrupted at any moment leaves either the old or the new file, never half of one; a process killed
+mid-write (SIGKILL) can leave a temporary ``last.pt*.tmp`` beside it, which :func:`remove_stale_temp_files`
+deletes (the trainer does, at the start of a run). The file gets the permissions of an ordinary ``open``.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 __all__ = ["FORMAT_VERSION", "CheckpointError", "convert_checkpoint", "load_checkpoint", "pickle_globals",
-           "save_checkpoint"]
+           "remove_stale_temp_files", "save_checkpoint"]
 
 log = logging.getLogger(__name__)
 
@@ -143,8 +145,11 @@ def pickle_globals(path: str | os.PathLike) -> set[str]:
     try:
         archive = zipfile.ZipFile(path)
     except (zipfile.BadZipFile, OSError) as err:
-        raise CheckpointError(f"{path} is not a checkpoint written by memrl-trl (not a torch.save zip archive: "
-                              f"{err}); pass a run's checkpoints/last.pt.") from None
+        size = path.stat().st_size if path.is_file() else None
+        what = ("is empty (0 bytes)" if size == 0 else
+                f"is not a checkpoint written by memrl-trl, or is truncated ({size} bytes)")
+        raise CheckpointError(f"{path} {what}: not a torch.save zip archive ({err}); pass a run's "
+                              f"checkpoints/last.pt.") from None
     found: set[str] = set()
     with archive:
         pickles = [n for n in archive.namelist() if n.endswith(".pkl")]
@@ -153,9 +158,21 @@ def pickle_globals(path: str | os.PathLike) -> set[str]:
                                   "torch.save; pass a run's checkpoints/last.pt.")
         for name in pickles:
             try:
-                found |= _globals_of(archive.read(name))
+                data = archive.read(name)
+            except (zipfile.BadZipFile, OSError, EOFError, ValueError) as err:    # a CRC error, a cut member
+                raise CheckpointError(f"{path} is corrupt or truncated ({name}: {err}); it cannot be loaded. Use "
+                                      "another checkpoint, or start the run afresh.") from None
+            try:
+                found |= _globals_of(data)
             except Exception as err:       # a malformed pickle: nothing in it is trusted
                 found.add(f"<unreadable {name}: {type(err).__name__}>")
+        try:                               # torch.load does not check the members' CRC-32: flipped tensor bytes
+            bad = archive.testzip()        # would load as silently wrong weights
+        except (zipfile.BadZipFile, OSError, EOFError, ValueError) as err:
+            bad = f"? ({err})"
+        if bad is not None:
+            raise CheckpointError(f"{path} is corrupt or truncated (the checksum of its member {bad} does not match "
+                                  "its bytes); it cannot be loaded. Use another checkpoint, or start the run afresh.")
     return found
 
 
@@ -219,10 +236,31 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> None:
             torch.save(plain, f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())      # mkstemp makes files 0600; a checkpoint is an ordinary file
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def remove_stale_temp_files(path: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files (``<name>*.tmp`` beside ``path``) of writes that a kill cut short; the list.
+
+    Call it only while no other process is writing this checkpoint (the trainer holds its run-dir lock).
+    """
+    path = Path(path)
+    if not path.parent.is_dir():
+        return []
+    stale = [f for f in path.parent.glob(f"{path.name}*.tmp") if f.is_file()]
+    for f in stale:
+        f.unlink(missing_ok=True)
+    return stale
 
 
 def load_checkpoint(path: str | os.PathLike, map_location=None) -> dict:

@@ -13,7 +13,7 @@ Overrides:
 
 * run-config keys, applied to the checkpoint's config: ``key=value`` dot paths (``tasks.num_eval_tasks=24``,
   ``inner.beta=0.05``) or a config group by name (``tasks=uniform``, ``inner=adam``: ``conf/<group>/<name>.yaml``
-  replaces that node);
+  replaces that node); a key the run's config lacks is refused (a typo) unless written ``+key=value``;
 * evaluation options under ``eval.``:
 
   ``eval.max_steps`` (default 2K), ``eval.repeats`` (3), ``eval.goals`` (``eval``: the task sampler's evaluation
@@ -31,7 +31,6 @@ Writes ``<eval.out>/<eval.name>.json`` and ``.png`` and returns the JSON dict.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import sys
@@ -45,13 +44,16 @@ from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.checkpoint import load_checkpoint
 from memrl_trl.envs.family import as_tasks, flat_task_fields
 from memrl_trl.evaluation import adaptation_iterates, curve_points
+from memrl_trl.rundir import write_json
 from memrl_trl.stats import mean_ci95
+from memrl_trl.validation import NonFiniteError
 
 __all__ = ["adaptation_curve", "evaluate_run", "load_run", "load_w", "main", "parse_overrides", "random_init"]
 
 log = logging.getLogger(__name__)
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+_ABSENT = object()
 EVAL_DEFAULTS = {"max_steps": None, "repeats": 3, "goals": "eval", "init": "run", "seed": None, "out": None,
                  "name": "adaptation_curve", "evaluator": None, "episodes": None}
 
@@ -97,7 +99,13 @@ def parse_overrides(overrides: list[str]) -> tuple[list[str], dict]:
             run.append(item)
     for name in ("max_steps", "repeats", "seed", "episodes"):
         if opts[name] is not None:
-            opts[name] = int(opts[name])
+            try:
+                opts[name] = int(opts[name])
+            except ValueError:
+                raise ValueError(f"eval.{name} must be an integer; got {opts[name]!r}.") from None
+    for name, low in (("max_steps", 1), ("episodes", 1), ("seed", 0)):
+        if opts[name] is not None and opts[name] < low:
+            raise ValueError(f"eval.{name} must be >= {low}; got {opts[name]}.")
     if opts["repeats"] < 1:
         raise ValueError(f"eval.repeats must be >= 1; got {opts['repeats']}.")
     if opts["goals"] not in ("eval", "train"):
@@ -111,7 +119,9 @@ def _apply_overrides(cfg: DictConfig, overrides: list[str]) -> DictConfig:
     """Dot-path overrides, and ``group=name`` overrides that swap in ``conf/<group>/<name>.yaml``.
 
     Values are parsed with Hydra's own override grammar, so ``algo.meta_optimizer={_target_:torch.optim.Adam}``
-    and ``tasks.num_eval_tasks=null`` mean what they mean on ``train.py``'s command line.
+    and ``tasks.num_eval_tasks=null`` mean what they mean on ``train.py``'s command line. As there, a key that
+    the run's config does not have is refused (a typo would otherwise change nothing) unless it is written
+    ``+key=value``.
     """
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
@@ -119,6 +129,14 @@ def _apply_overrides(cfg: DictConfig, overrides: list[str]) -> DictConfig:
     for item in overrides:
         override = parser.parse_override(item.lstrip("+"))
         key, value = override.key_or_group, override.value()
+        if not item.startswith("+") and OmegaConf.select(cfg, key, default=_ABSENT) is _ABSENT \
+                and not ("." not in key and (CONF_DIR / key).is_dir()):
+            parent = key.rpartition(".")[0]
+            node = OmegaConf.select(cfg, parent, default=None) if parent else cfg
+            known = sorted(node.keys()) if isinstance(node, DictConfig) else []
+            raise ValueError(f"{key}: the run's config has no such key (a typo?); "
+                             f"{'keys under ' + parent if parent else 'top-level keys'}: {', '.join(map(str, known))}. "
+                             f"Write +{key}={value} to add a new key.")
         if key == "experiment":
             raise ValueError("experiment presets set many keys at once and apply to training; evaluate the run "
                              "that was trained with the preset, or pass the keys you want as dot paths.")
@@ -275,13 +293,14 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
     metric = "normalized_return" if "normalized_return" in rows else "sampled_undiscounted_return"
     out = Path(opts["out"]) if opts["out"] else Path(run_dir) / "eval"
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{opts['name']}.json").write_text(json.dumps(result, indent=2))
+    write_json(out / f"{opts['name']}.json", result, indent=2)
     plot_adaptation_curves({f"{algo.name} from {init}": result}, out / f"{opts['name']}.png", K=K,
                            title=f"adaptation on {opts['goals']} tasks ({len(goals)})", metric=metric)
     curve = result[f"{metric}_mean"]
-    log.info("adaptation curve of %s from %s: %s %.3f at k=0, %.3f at k=K=%d, %.3f at k=%d; written to %s",
-             run_dir, init, metric, curve[0], curve[min(K, max_steps)], K, curve[-1], max_steps,
-             out / f"{opts['name']}.json")
+    at_k = (f"{curve[K]:.3f} at k=K={K}, {curve[-1]:.3f} at k={max_steps}" if max_steps >= K else
+            f"{curve[-1]:.3f} at k={max_steps} (eval.max_steps is below the K={K} steps of training)")
+    log.info("adaptation curve of %s from %s: %s %.3f at k=0, %s; written to %s", run_dir, init, metric, curve[0],
+             at_k, out / f"{opts['name']}.json")
     return result
 
 
@@ -295,4 +314,9 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except (ValueError, FileNotFoundError, NonFiniteError) as err:     # CheckpointError is a ValueError
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        sys.exit(f"error: {err}")

@@ -4,16 +4,38 @@
 the task sampler, the policy, the algorithm and the evaluator come from the config, and what a family offers
 beyond the contract of :mod:`memrl_trl.envs.family` (an exact model, its own figures) is reached through the env.
 A run directory receives ``summary.json``, the scalar metrics through TorchRL's loggers (``metrics/...``),
-``figures/*.png``, ``eval_history.json`` and ``checkpoints/last.pt``. Starting again with the same run directory
-resumes from the checkpoint; a resumed run ends with the same w as an uninterrupted one.
+``figures/*.png``, ``eval_history.json``, ``config_history.json`` and ``checkpoints/last.pt``.
+
+What a run guarantees:
+
+* Bad input is refused before anything is built or written (:func:`~memrl_trl.validation.check_run_config`).
+* One run per directory: a second one is refused at once, naming the holder (:class:`~memrl_trl.rundir.RunLock`).
+* Resume: starting again with the same run directory continues from the checkpoint (saved after the t = 0
+  evaluation, every ``checkpoint_interval`` iterations, at the end and on an interrupt) and ends with the same w
+  as an uninterrupted run. The metrics then hold every step exactly once, ``wall_time_s`` is the total over the
+  segments, and ``config_history.json`` records every segment with the values it changed. A checkpoint that is
+  corrupt, foreign or does not fit the config is refused with the file, the mismatch and the fix. A fresh start
+  (``resume=false``, or no checkpoint) moves an earlier run's outputs to ``previous/<time>/``.
+* Interrupts: SIGINT (Ctrl-C) and SIGTERM only set a flag, read between the pieces of an iteration, so they
+  never land inside a computation; the run then saves the last complete iteration and raises
+  :class:`RunInterrupted` (``train.py`` exits with 128 + the signal number: 130, 143). A second signal stops at
+  once, still saving the last complete iteration.
+* Divergence: a NaN or Inf in w, θ^k, θ̃, a gradient or a loss raises
+  :class:`~memrl_trl.validation.NonFiniteError`, which names the iteration, the quantity and the step size to
+  lower; the checkpoint then holds the last finite iteration (a non-finite w is never saved). With
+  ``on_nonfinite=skip`` such an iteration is dropped instead (w stays, the random streams move on), up to
+  :data:`MAX_CONSECUTIVE_SKIPS` in a row.
 """
 
 from __future__ import annotations
 
 import inspect
-import json
 import logging
+import math
 import os
+import signal
+import socket
+import threading
 import time
 from pathlib import Path
 
@@ -21,6 +43,7 @@ import torch
 from hydra.errors import InstantiationException
 from hydra.utils import get_method, instantiate
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict, TensorDictBase
 from tqdm.auto import tqdm
 
 from memrl_trl.adaptation.sampling import TrajectorySampler
@@ -28,13 +51,19 @@ from memrl_trl.checkpoint import CheckpointError, load_checkpoint, save_checkpoi
 from memrl_trl.envs.family import env_facts, flat_task_fields, random_generators, task_index
 from memrl_trl.objectives.policy_gradient import sampled_return
 from memrl_trl.plotting import plot_inner_step_curves, plot_learning_curve
+from memrl_trl.rundir import RunLock, archive_outputs, clean_temp_files, truncate_csv_logs, write_json
+from memrl_trl.validation import NonFiniteError, all_finite, check_run_config, describe_nonfinite
 
-__all__ = ["train", "build", "build_policy"]
+__all__ = ["train", "build", "build_policy", "RunInterrupted", "MAX_CONSECUTIVE_SKIPS"]
 
 log = logging.getLogger(__name__)
 
 #: per-task training metrics are logged only for task sets this small (one CSV file per task and metric)
 MAX_PER_TASK_LOGS = 16
+#: with on_nonfinite=skip, this many non-finite iterations in a row stop the run (the step size is too large)
+MAX_CONSECUTIVE_SKIPS = 5
+_AFRESH = "To start this run afresh instead, pass resume=false or another hydra.run.dir (resume=false moves the " \
+          "old run to previous/<time>/)."
 
 
 def _output_dir(out_dir) -> Path:
@@ -48,15 +77,6 @@ def _output_dir(out_dir) -> Path:
         return Path(os.getcwd())
 
 
-def _check_run_config(cfg: DictConfig) -> None:
-    for key in ("iterations", "eval_interval", "checkpoint_interval"):
-        value = cfg[key]
-        if int(value) != value or value < 1:
-            raise ValueError(f"{key} must be an integer >= 1; got {value!r}.")
-    if not 0.0 < cfg.gamma <= 1.0:
-        raise ValueError(f"gamma must be in (0, 1]; got {cfg.gamma!r}.")
-
-
 def _instantiate(node, **kwargs):
     """``hydra.utils.instantiate``, but a component's own ValueError/TypeError reaches the user unwrapped."""
     try:
@@ -67,12 +87,48 @@ def _instantiate(node, **kwargs):
         raise
 
 
-def _check_device(cfg: DictConfig) -> None:
-    """The run's device (top-level ``device``, read by ``env.device``): env, policy, batches, inner updates."""
-    device = str(cfg.env.get("device", cfg.get("device", "cpu")))
-    if torch.device(device).type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"device={device} was asked for but torch sees no CUDA device "
-                         f"(torch {torch.__version__}); run with device=cpu or install a CUDA build of torch.")
+class _FiniteSampler(TrajectorySampler):
+    """A :class:`~memrl_trl.adaptation.TrajectorySampler` that refuses to roll out parameters holding a NaN or an
+    Inf: every algorithm draws its batches at θ^k through ``sample``, so a diverged iterate stops here with the
+    quantity named, before the policy's distribution rejects it with an unrelated message."""
+
+    hint = "a step size is too large"
+
+    def sample(self, params: TensorDictBase | None = None) -> TensorDictBase:
+        if params is not None and not all_finite(params):
+            raise NonFiniteError(
+                f"the policy parameters handed to the sampler (w, an inner iterate θ^k, or θ̃) are not finite "
+                f"({describe_nonfinite(params, params.batch_dims)}). Likely cause: {self.hint}.")
+        batch = super().sample(params)
+        action = batch.get("action", None)
+        if isinstance(action, torch.Tensor) and not all_finite(action):
+            # finite parameters so large that the policy's distribution overflows (e.g. exp of a huge log-std)
+            values = (TensorDict.from_module(self.policy) if params is None else params).values(True, True)
+            largest = max(float(v.detach().abs().max()) for v in values)
+            raise NonFiniteError(
+                f"the policy sampled non-finite actions at finite parameters (the largest |parameter| is "
+                f"{largest:.3g}): its distribution overflowed, the parameters diverged. Likely cause: {self.hint}.")
+        return batch
+
+
+def _inner_hint(cfg: DictConfig) -> str:
+    beta = cfg.inner.get("beta") if cfg.get("inner") is not None else None
+    return (f"the inner step size inner.beta={beta} is too large for these rewards; lower it (or set "
+            f"algo.normalize_advantages=true, which makes steps free of reward units)")
+
+
+def _step_hint(cfg: DictConfig) -> str:
+    """Either step size: what the sampler says, which cannot tell w from an inner iterate."""
+    beta = cfg.inner.get("beta") if cfg.get("inner") is not None else None
+    return (f"a step size too large for these rewards: the meta step algo.alpha={cfg.algo.get('alpha')} or the "
+            f"inner step inner.beta={beta}; lower it (or set algo.normalize_advantages=true, which makes steps "
+            f"free of reward units)")
+
+
+def _meta_hint(cfg: DictConfig) -> str:
+    alpha = cfg.algo.get("alpha")
+    opt = " (the meta-optimizer's learning rate)" if cfg.algo.get("meta_optimizer") else ""
+    return f"the meta step size algo.alpha={alpha}{opt} is too large, or θ̃ diverged; lower algo.alpha"
 
 
 def build_policy(cfg: DictConfig, env, seed: int):
@@ -115,8 +171,7 @@ def build(cfg: DictConfig) -> dict:
     Returns a dict with ``tasks`` (the task sampler), ``eval_tasks``, ``train_env``, ``eval_env``, ``policy``,
     ``algo``, ``evaluator``, ``train_sampler``, ``eval_sampler`` and ``task_rng``.
     """
-    _check_run_config(cfg)
-    _check_device(cfg)
+    check_run_config(cfg)
     if cfg.get("num_threads"):
         torch.set_num_threads(int(cfg.num_threads))
     torch.manual_seed(cfg.seed)
@@ -137,8 +192,9 @@ def build(cfg: DictConfig) -> dict:
     policy = build_policy(cfg, train_env, cfg.seed)
     algo = _instantiate(cfg.algo)(policy=policy, inner=_instantiate(cfg.inner))
     backend = cfg.get("sampler_backend", "collector")
-    train_sampler = TrajectorySampler(train_env, policy, backend=backend)
-    eval_sampler = TrajectorySampler(eval_env, policy, backend=backend)
+    train_sampler = _FiniteSampler(train_env, policy, backend=backend)
+    eval_sampler = _FiniteSampler(eval_env, policy, backend=backend)
+    train_sampler.hint = eval_sampler.hint = _step_hint(cfg)
     if cfg.get("exact", False):
         # exact=true: algorithms draw exact J_i (and its gradients) from the family's exact model instead of
         # samples; the samplers stay inside the oracles for the sampled diagnostics.
@@ -163,11 +219,117 @@ def build(cfg: DictConfig) -> dict:
     }
 
 
-def _truncate_csv_logs(root: Path, last_step: int) -> None:
-    """Drop CSV rows logged after the checkpoint, so a resumed run does not log those iterations twice."""
-    for f in root.rglob("*.csv"):
-        rows = [r for r in f.read_text().splitlines() if r and int(r.split(",")[0]) <= last_step]
-        f.write_text("".join(r + "\n" for r in rows))
+class RunInterrupted(KeyboardInterrupt):
+    """A run stopped by SIGINT or SIGTERM after saving its last complete iteration (a ``KeyboardInterrupt``).
+
+    Attributes:
+        signum: the signal received.
+        iteration: the iteration saved in the checkpoint, or None when none was complete yet.
+        exit_code: 128 + ``signum`` (130 for SIGINT, 143 for SIGTERM), what ``train.py`` exits with.
+    """
+
+    def __init__(self, signum: int, iteration: int | None, path: Path):
+        self.signum, self.iteration, self.path = int(signum), iteration, path
+        self.exit_code = 128 + self.signum
+        saved = (f"saved iteration {iteration} to {path}; run again with the same run dir to resume"
+                 if iteration is not None else "no iteration was complete, nothing was saved")
+        super().__init__(f"{signal.Signals(self.signum).name} received: {saved}")
+
+    def __reduce__(self):           # picklable with its fields, e.g. back from a process-pool worker
+        return type(self), (self.signum, self.iteration, self.path)
+
+
+class _Stop(BaseException):
+    """Raised by the loop itself, between computations, when a signal has arrived."""
+
+
+class _Signals:
+    """SIGINT and SIGTERM handlers that only record the signal, as a context manager (main thread only).
+
+    Raising from a handler would land anywhere, e.g. inside a ``params.to_module(...)`` block, whose exit turns
+    the ``KeyboardInterrupt`` into an unrelated ``RuntimeError``; the loop reads the flag instead (``check``).
+    A second signal raises ``KeyboardInterrupt`` at once, except while the last iteration is being saved.
+    The previous handlers are restored on exit.
+    """
+
+    def __init__(self):
+        self.received: list[int] = []
+        self.saving = False
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> _Signals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        self.received.append(signum)
+        if len(self.received) > 1 and not self.saving:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+
+    @property
+    def signum(self) -> int | None:
+        return self.received[0] if self.received else None
+
+    def check(self) -> None:
+        if self.received:
+            raise _Stop
+
+
+def _flatten(node, prefix: str = "") -> dict:
+    out = {}
+    for key, value in node.items():
+        if isinstance(value, dict) and value:
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+_ABSENT = "<absent>"
+
+
+def _config_changes(saved: dict, now: dict) -> dict[str, dict]:
+    """``{"inner.beta": {"from": 0.02, "to": 0.05}, ...}``: every dotted key whose value differs."""
+    a, b = _flatten(saved), _flatten(now)
+    return {k: {"from": a.get(k, _ABSENT), "to": b.get(k, _ABSENT)} for k in sorted(set(a) | set(b))
+            if a.get(k, _ABSENT) != b.get(k, _ABSENT)}
+
+
+def _describe_changes(changes: dict) -> str:
+    return ", ".join(f"{k}: {v['from']!r} -> {v['to']!r}" for k, v in changes.items()) or "none"
+
+
+def _key(key) -> str:
+    return ".".join(key) if isinstance(key, tuple) else str(key)
+
+
+def _check_layout(state, path: Path) -> None:
+    """Refuse a loadable file that is not a run's checkpoint (a foreign state, a hand-made file)."""
+    problems = []
+    if not isinstance(state, dict):
+        problems.append(f"its top level is a {type(state).__name__}, not a dict")
+        state = {}
+    if not isinstance(state.get("iteration"), int) or state["iteration"] < 0:
+        problems.append("no integer 'iteration'")
+    algo = state.get("algo")
+    if not isinstance(algo, dict) or not isinstance(algo.get("w"), TensorDictBase):
+        problems.append("no 'algo' entry with the parameters 'w'")
+    rng = state.get("rng")
+    if not isinstance(rng, dict) or not isinstance(rng.get("torch"), torch.Tensor):
+        problems.append("no 'rng' states")
+    if not isinstance(state.get("history"), list) or not state.get("history"):
+        problems.append("no evaluation 'history'")
+    if not isinstance(state.get("config"), dict):
+        problems.append("no 'config'")
+    if problems:
+        raise CheckpointError(f"{path} is not a memrl-trl run checkpoint ({'; '.join(problems)}): a file written "
+                              f"by another tool, or by hand. {_AFRESH}")
 
 
 class _Run:
@@ -180,6 +342,16 @@ class _Run:
         self.iteration = 0
         self.history: list[dict] = []
         self.ckpt_path = out / "checkpoints" / "last.pt"
+        self.config_history: list[dict] = []
+        self.skipped: list[int] = []
+        self.saved_iteration: int | None = None       # the iteration that checkpoints/last.pt holds
+        self.wall_before = 0.0                         # wall time of the earlier segments
+        self.segment_start: float | None = None        # when this segment's iterations began
+
+    def wall_time(self) -> float:
+        """The meta-iterations' wall time over all segments (the build and the t = 0 evaluation not counted)."""
+        running = 0.0 if self.segment_start is None else time.perf_counter() - self.segment_start
+        return self.wall_before + running
 
     def state(self) -> dict:
         p = self.parts
@@ -196,38 +368,113 @@ class _Run:
             },
             "history": list(self.history),
             "config": OmegaConf.to_container(self.cfg, resolve=True),
+            "config_history": list(self.config_history),
+            "skipped_iterations": list(self.skipped),
+            "wall_time_s": self.wall_time(),
         }
 
-    def load(self, state: dict) -> None:
+    def _check_fits(self, state: dict, changes: dict) -> None:
+        """Refuse a checkpoint whose w does not fit this config's policy, naming the entry and the shapes."""
+        theirs = {_key(k): tuple(v.shape) for k, v in state["algo"]["w"].items(True, True)}
+        mine = {_key(k): tuple(v.shape) for k, v in self.algo.w.data.items(True, True)}
+        if theirs == mine:
+            return
+        key = next(k for k in sorted(set(theirs) | set(mine)) if theirs.get(k) != mine.get(k))
+        shape = {k: list(d[key]) if key in d else "absent" for k, d in (("saved", theirs), ("now", mine))}
+        changed = _describe_changes({k: v for k, v in changes.items() if k != "iterations"})
+        raise CheckpointError(
+            f"{self.ckpt_path} does not fit this run's policy: w[{key}] has shape {shape['saved']} in the checkpoint "
+            f"but {shape['now']} in this config (config values changed since it was written: {changed}). Resume "
+            f"with the checkpoint's values of those keys. {_AFRESH}")
+
+    def load(self, state: dict) -> dict:
+        """Continue from ``state``; returns the config changes since it was written (``_config_changes``)."""
         p = self.parts
-        self.iteration = state["iteration"]
-        self.algo.load_state_dict(state["algo"])
-        torch.set_rng_state(state["rng"]["torch"])
-        if state["rng"].get("cuda") is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(state["rng"]["cuda"])
-        p["task_rng"].set_state(state["rng"]["tasks"])
-        for name in ("train_env", "eval_env"):
-            saved = state["rng"][name]
-            saved = [saved] if isinstance(saved, torch.Tensor) else saved     # checkpoints of one env generator
-            for g, s in zip(random_generators(p[name]), saved):
-                g.set_state(s)
-        self.history = list(state["history"])
-        saved = dict(state["config"])
         now = OmegaConf.to_container(self.cfg, resolve=True)
-        changed = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k) and k != "iterations")
-        if changed:
-            log.warning("resuming from %s with a changed config (%s); the run continues with the new values",
-                        self.ckpt_path, ", ".join(changed))
+        changes = _config_changes(dict(state["config"]), now)
+        self._check_fits(state, changes)
+        try:
+            self.algo.load_state_dict(state["algo"])
+            torch.set_rng_state(state["rng"]["torch"])
+            if state["rng"].get("cuda") is not None and torch.cuda.is_available():
+                torch.cuda.set_rng_state_all(state["rng"]["cuda"])
+            p["task_rng"].set_state(state["rng"]["tasks"])
+            for name in ("train_env", "eval_env"):
+                saved = state["rng"][name]
+                saved = [saved] if isinstance(saved, torch.Tensor) else saved     # checkpoints of one env generator
+                for g, s in zip(random_generators(p[name]), saved):
+                    g.set_state(s)
+        except (RuntimeError, ValueError, KeyError, TypeError, IndexError) as err:
+            raise CheckpointError(
+                f"{self.ckpt_path} could not be restored into this run ({type(err).__name__}: {err}); config values "
+                f"changed since it was written: {_describe_changes(changes)}. {_AFRESH}") from None
+        self.iteration = state["iteration"]
+        self.history = list(state["history"])
+        self.config_history = list(state.get("config_history") or
+                                    [{"segment": 0, "iteration": 0, "config": dict(state["config"])}])
+        self.skipped = list(state.get("skipped_iterations", []))
+        self.wall_before = float(state.get("wall_time_s", 0.0))
+        self.saved_iteration = self.iteration
+        if any(k != "iterations" for k in changes):
+            log.warning("resuming %s at iteration %d with a changed config (%s); the run continues with the new "
+                        "values, recorded in config_history.json", self.ckpt_path, self.iteration,
+                        _describe_changes({k: v for k, v in changes.items() if k != "iterations"}))
+        return changes
+
+    def begin_segment(self, changes: dict | None) -> None:
+        """Record this segment (a fresh start with its config, or a resume with what it changed)."""
+        record = {"segment": len(self.config_history), "iteration": self.iteration,
+                  "started": time.strftime("%Y-%m-%d %H:%M:%S"), "host": socket.gethostname(), "pid": os.getpid()}
+        try:
+            from hydra.core.hydra_config import HydraConfig
+
+            record["overrides"] = list(HydraConfig.get().overrides.task)
+        except ValueError:          # not running under @hydra.main
+            pass
+        if changes is None:
+            record["config"] = OmegaConf.to_container(self.cfg, resolve=True)
+        else:
+            record["changed"] = changes
+        self.config_history.append(record)
+        write_json(self.out / "config_history.json", self.config_history, indent=2)
 
     def save(self, state: dict | None = None) -> None:
-        save_checkpoint(self.state() if state is None else state, self.ckpt_path)
+        state = self.state() if state is None else state
+        if not all_finite(state["algo"]["w"]):       # never replace the last good checkpoint with a diverged w
+            raise NonFiniteError(f"w is not finite ({describe_nonfinite(state['algo']['w'])}); "
+                                 f"{self.ckpt_path} was left as it was.")
+        save_checkpoint(state, self.ckpt_path)
+        self.saved_iteration = state["iteration"]
 
     def evaluate(self) -> dict:
         p = self.parts
-        entry = p["evaluator"](self.algo, p["eval_sampler"], p["eval_tasks"], iteration=self.iteration)
+        ev = p["evaluator"]
+        entry = ev(self.algo, p["eval_sampler"], p["eval_tasks"], iteration=self.iteration)
+        values = [entry["mean"].get(ev.headline)] + list(entry.get(ev.headline, []))
+        bad = [v for v in values if isinstance(v, float) and not math.isfinite(v)]
+        if bad:
+            raise NonFiniteError(f"the evaluation's {ev.headline} is not finite ({bad[0]}) although w is. Likely "
+                                 f"cause: {_inner_hint(self.cfg)}.")
         self.history.append(entry)
         return entry
 
+    def check_step(self, step, post: torch.Tensor) -> None:
+        """Raise NonFiniteError when the step left a NaN or Inf in θ̃, the meta-gradient, w or a metric."""
+        cfg = self.cfg
+        quantities = [("θ̃ (the adapted parameters)", step.adaptation.theta, _inner_hint(cfg)),
+                      ("the meta-gradient", step.meta_gradient, _meta_hint(cfg)),
+                      ("w (the meta-parameters)", self.algo.w.data, _meta_hint(cfg))]
+        for name, value, hint in quantities:
+            if value is not None and not all_finite(value):
+                raise NonFiniteError(f"{name} is not finite ({describe_nonfinite(value, value.batch_dims)}). "
+                                     f"Likely cause: {hint}.")
+        for key, value in step.metrics.items():
+            if isinstance(value, float) and not math.isfinite(value):
+                raise NonFiniteError(f"the metric {key} (a loss or a norm) is {value}. Likely cause: "
+                                     f"{_inner_hint(cfg)}.")
+        if not bool(torch.isfinite(post).all()):
+            raise NonFiniteError(f"the adapted policies' sampled returns are not finite. Likely cause: "
+                                 f"{_inner_hint(cfg)}.")
 
 def _log_eval(logger, evaluator, entry: dict) -> None:
     """``eval/<metric>`` for every mean over tasks, and ``eval/task_<i>/<metric>`` for small task sets."""
@@ -269,6 +516,8 @@ def _summary(run: _Run, wall_time: float) -> dict:
         f"{ev.headline}_min": min(last[ev.headline]),
         "initial": {k: v for k, v in means(first).items() if not k.endswith("_ci95")},
     }
+    if run.skipped:
+        summary["skipped_iterations"] = list(run.skipped)      # on_nonfinite=skip dropped these
     return summary
 
 
@@ -281,81 +530,143 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
 
     Returns:
         the summary dict also written to ``summary.json``.
+
+    Raises:
+        ConfigError: (a ``ValueError``) a config value out of range, before anything is written.
+        RunDirBusy: another run holds the run directory.
+        CheckpointError: the checkpoint to resume from is corrupt, foreign or does not fit the config.
+        NonFiniteError: the run diverged (see the module docstring); the checkpoint holds the last finite state.
+        RunInterrupted: SIGINT or SIGTERM (a ``KeyboardInterrupt``); the last complete iteration was saved.
     """
+    check_run_config(cfg)
     out = _output_dir(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    with RunLock(out), _Signals() as signals:
+        return _train(cfg, out, signals)
+
+
+def _train(cfg: DictConfig, out: Path, signals: _Signals) -> dict:
+    clean_temp_files(out)
+    ckpt_path = out / "checkpoints" / "last.pt"
+    state = None
+    if cfg.resume and ckpt_path.exists():
+        try:
+            state = load_checkpoint(ckpt_path)
+        except CheckpointError as err:
+            raise CheckpointError(f"{err} {_AFRESH}") from None
+        _check_layout(state, ckpt_path)
     run = _Run(cfg, out)
     p, algo = run.parts, run.algo
-    logger = instantiate(cfg.logger)(log_dir=str(out)) if cfg.get("logger") else None
-    pool = p["tasks"].train_tasks          # a finite pool of training tasks (per-task logs), or None
-    per_task = pool is not None and len(pool) <= MAX_PER_TASK_LOGS
     evaluator = p["evaluator"]
-    wall_before = 0.0
-
-    if cfg.resume and run.ckpt_path.exists():
-        try:
-            state = load_checkpoint(run.ckpt_path)
-        except CheckpointError as err:
-            raise CheckpointError(f"{err} To start this run afresh instead, pass resume=false or another "
-                                  "hydra.run.dir.") from None
-        run.load(state)
-        wall_before = state.get("wall_time_s", 0.0)
-        _truncate_csv_logs(out / "metrics", run.iteration)
-        log.info("resumed from %s at iteration %d", run.ckpt_path, run.iteration)
-    else:
-        if logger is not None:
-            logger.log_hparams(cfg)
-        _log_eval(logger, evaluator, run.evaluate())
-
-    start = time.perf_counter()
-    snapshot = run.state()
-    bar = tqdm(total=cfg.iterations, initial=run.iteration, desc=f"{algo.name}", disable=not cfg.progress,
-               dynamic_ncols=True)
+    snapshot, bar, phase = None, None, "evaluation"
     try:
+        signals.check()
+        if state is not None:
+            changes = run.load(state)
+            truncate_csv_logs(out / "metrics", run.iteration)
+            log.info("resumed from %s at iteration %d", run.ckpt_path, run.iteration)
+        else:
+            changes = None
+            archive_outputs(out)
+        run.begin_segment(changes)
+        logger = instantiate(cfg.logger)(log_dir=str(out)) if cfg.get("logger") else None
+        pool = p["tasks"].train_tasks          # a finite pool of training tasks (per-task logs), or None
+        per_task = pool is not None and len(pool) <= MAX_PER_TASK_LOGS
+        if state is None:
+            if logger is not None:
+                logger.log_hparams(cfg)
+            _log_eval(logger, evaluator, run.evaluate())
+            run.save()
+
+        run.segment_start = time.perf_counter()
+        bar = tqdm(total=cfg.iterations, initial=run.iteration, desc=f"{algo.name}", disable=not cfg.progress,
+                   dynamic_ncols=True)
+        skips = 0
         while run.iteration < cfg.iterations:
             snapshot = run.state()
+            signals.check()
+            t, phase = run.iteration + 1, "step"
             t0 = time.perf_counter()
-            tasks = p["tasks"].sample(algo.meta_batch_size, generator=p["task_rng"])
-            p["train_sampler"].set_tasks(tasks)
-            step = algo.step(p["train_sampler"])
-            batch = p["train_sampler"].sample(step.adaptation.theta)
-            post = sampled_return(batch, cfg.gamma)
-            run.iteration += 1
-            t = run.iteration
-            pre = step.adaptation.history["return"][0]
-            metrics = dict(step.metrics)
-            metrics["train/adapted_return"] = float(post.mean())
-            undiscounted = sampled_return(batch, cfg.gamma, discounted=False)
-            metrics["train/adapted_undiscounted_return"] = float(undiscounted.mean())
-            metrics["time/iter_ms"] = 1000 * (time.perf_counter() - t0)
-            if logger is not None:
-                logger.log_metrics(metrics, step=t)
-                if per_task:
-                    for i, (r0, r1) in enumerate(zip(pre.tolist(), post.tolist())):
-                        j = task_index(tasks[i], pool)
-                        logger.log_scalar(f"train/task_{j}/pre_adaptation_return", r0, step=t)
-                        logger.log_scalar(f"train/task_{j}/adapted_return", r1, step=t)
+            try:
+                tasks = p["tasks"].sample(algo.meta_batch_size, generator=p["task_rng"])
+                p["train_sampler"].set_tasks(tasks)
+                step = algo.step(p["train_sampler"])
+                signals.check()
+                batch = p["train_sampler"].sample(step.adaptation.theta)
+                post = sampled_return(batch, cfg.gamma)
+                run.check_step(step, post)
+                signals.check()
+            except NonFiniteError as err:
+                skips += 1
+                if cfg.get("on_nonfinite", "stop") != "skip":
+                    raise
+                if skips >= MAX_CONSECUTIVE_SKIPS:
+                    raise NonFiniteError(f"{err} This is the {skips}th non-finite iteration in a row; "
+                                         f"on_nonfinite=skip gives up after {MAX_CONSECUTIVE_SKIPS}.") from None
+                algo.load_state_dict(snapshot["algo"])       # w and the meta-optimizer as before the iteration
+                run.iteration = t
+                run.skipped.append(t)
+                log.warning("iteration %d skipped (on_nonfinite=skip; %d in a row): %s", t, skips, err)
+                if logger is not None:
+                    logger.log_scalar("train/skipped_nonfinite", 1.0, step=t)
+            else:
+                skips = 0
+                run.iteration = t
+                pre = step.adaptation.history["return"][0]
+                metrics = dict(step.metrics)
+                metrics["train/adapted_return"] = float(post.mean())
+                undiscounted = sampled_return(batch, cfg.gamma, discounted=False)
+                metrics["train/adapted_undiscounted_return"] = float(undiscounted.mean())
+                metrics["time/iter_ms"] = 1000 * (time.perf_counter() - t0)
+                if logger is not None:
+                    logger.log_metrics(metrics, step=t)
+                    if per_task:
+                        for i, (r0, r1) in enumerate(zip(pre.tolist(), post.tolist())):
+                            j = task_index(tasks[i], pool)
+                            logger.log_scalar(f"train/task_{j}/pre_adaptation_return", r0, step=t)
+                            logger.log_scalar(f"train/task_{j}/adapted_return", r1, step=t)
+            phase = "evaluation"
             if t % cfg.eval_interval == 0 or t == cfg.iterations:
+                signals.check()             # an evaluation can be long: a signal that came meanwhile stops first
                 entry = run.evaluate()
                 _log_eval(logger, evaluator, entry)
                 bar.set_postfix({evaluator.headline: f"{entry['mean'][evaluator.headline]:.3f}"})
             if t % cfg.checkpoint_interval == 0 or t == cfg.iterations:
                 run.save()
             bar.update(1)
-    except KeyboardInterrupt:
-        # Keep the last complete iteration: the snapshot was taken before the interrupted one began.
-        run.save(snapshot)
-        log.warning("interrupted; saved iteration %d to %s (run again with the same run dir to resume)",
-                    snapshot["iteration"], run.ckpt_path)
+    except BaseException as err:
+        if isinstance(err, (_Stop, KeyboardInterrupt)) or signals.received:
+            saved = _save_last_complete(run, snapshot, signals)
+            if not signals.received:
+                # a KeyboardInterrupt that no handler of ours saw (train() off the main thread, or raised by code)
+                log.warning("interrupted; saved iteration %s to %s (run again with the same run dir to resume)",
+                            saved, run.ckpt_path)
+                raise
+            interrupted = RunInterrupted(signals.signum, saved, run.ckpt_path)
+            log.warning("%s", interrupted)
+            raise interrupted from (None if isinstance(err, _Stop) else err)
+        if isinstance(err, NonFiniteError):
+            t = run.iteration + 1 if phase == "step" else run.iteration
+            where = f"iteration {t}" if phase == "step" else f"the evaluation at iteration {t}"
+            saved = _save_last_complete(run, snapshot, signals)
+            if saved is None:
+                kept = "nothing was saved (no iteration was complete); fix the step size and run again"
+            else:
+                kept = (f"{run.ckpt_path} holds iteration {saved}, the last finite state: fix the step size and "
+                        f"run again with the same run dir to resume from it (the change is recorded in "
+                        f"config_history.json)")
+            skip = "" if cfg.get("on_nonfinite", "stop") == "skip" or phase != "step" else \
+                ", or pass on_nonfinite=skip to drop such iterations"
+            raise NonFiniteError(f"{where}: {err} The run stopped; {kept}{skip}.") from None
         raise
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
         p["train_sampler"].close()
         p["eval_sampler"].close()
 
-    wall_time = wall_before + time.perf_counter() - start
     state = run.state()
-    state["wall_time_s"] = wall_time
+    wall_time = state["wall_time_s"]
     run.save(state)
     figures = out / "figures"
     figures.mkdir(exist_ok=True)
@@ -365,9 +676,21 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
     if callable(family_figures):
         family_figures(run.history, figures)
     summary = _summary(run, wall_time)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    (out / "eval_history.json").write_text(json.dumps(run.history))
+    write_json(out / "summary.json", summary, indent=2)
+    write_json(out / "eval_history.json", run.history)
     log.info("%s %.3f (before adaptation %.3f) after %d iterations in %.1fs; run dir %s", evaluator.headline,
              summary[summary["headline_metric"]], summary[evaluator.headline.replace("adapted", "meta") + "_mean"],
              run.iteration, wall_time, out)
     return summary
+
+
+def _save_last_complete(run: _Run, snapshot: dict | None, signals: _Signals) -> int | None:
+    """Save ``snapshot`` (the state before the iteration that was cut short) unless the checkpoint is as new;
+    returns the iteration the checkpoint holds. Signals are only recorded meanwhile."""
+    signals.saving = True
+    try:
+        if snapshot is not None and (run.saved_iteration is None or snapshot["iteration"] > run.saved_iteration):
+            run.save(snapshot)
+    finally:
+        signals.saving = False
+    return run.saved_iteration

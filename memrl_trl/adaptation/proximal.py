@@ -7,15 +7,23 @@ Algorithm 1, step 6, with Section II-B's inexact optimizer: θ⁰ = w and
 where D^k is a fresh batch sampled from π(·; θ^k). Task i stops after K steps or as soon as
 ‖∇F̃_i(θ^k)‖ ≤ ν. All B tasks are solved at once: θ is one task-stacked TensorDict ``[B]`` and each step is one
 batched sampling call, one backward pass and one TensorDict update.
+
+A gradient norm that is NaN or Inf (the iterates diverged, typically because β is too large for the task's
+rewards) stops the solve with a :class:`~memrl_trl.validation.NonFiniteError` that names the inner step and the
+tasks: read as a number, NaN ≤ ν is false, so the ν rule would otherwise stop such a task silently at θ = NaN.
 """
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+
+from memrl_trl.validation import NonFiniteError
 
 __all__ = ["AdaptationResult", "ProximalAscent"]
 
@@ -48,6 +56,10 @@ def _per_task_norm(grads: list[torch.Tensor], batch_dims: int) -> torch.Tensor:
     return torch.sqrt(sum(torch.linalg.vector_norm(g, dim=tuple(range(batch_dims, g.dim()))).square() for g in grads))
 
 
+def _is_number(x) -> bool:
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)
+
+
 class ProximalAscent:
     """K steps of (stochastic) gradient ascent on F̃, all tasks at once, with the ν stop rule.
 
@@ -66,12 +78,12 @@ class ProximalAscent:
 
     def __init__(self, steps: int = 8, beta: float = 0.02, nu: float = 0.0,
                  optimizer: Callable[..., torch.optim.Optimizer] | None = None):
-        if int(steps) != steps or steps < 1:
+        if not _is_number(steps) or not math.isfinite(steps) or int(steps) != steps or steps < 1:
             raise ValueError(f"inner.steps (K) must be an integer >= 1; got {steps!r}.")
-        if not beta > 0:
-            raise ValueError(f"inner.beta (the inner step size β) must be > 0; got {beta!r}.")
-        if not nu >= 0:
-            raise ValueError(f"inner.nu (the stopping tolerance ν) must be >= 0; got {nu!r}.")
+        if not _is_number(beta) or not math.isfinite(beta) or not beta > 0:
+            raise ValueError(f"inner.beta (the inner step size β) must be > 0 and finite; got {beta!r}.")
+        if not _is_number(nu) or not math.isfinite(nu) or not nu >= 0:
+            raise ValueError(f"inner.nu (the stopping tolerance ν) must be >= 0 and finite; got {nu!r}.")
         self.steps, self.beta, self.nu, self.optimizer = int(steps), float(beta), float(nu), optimizer
 
     def solve(self, w: TensorDictBase, objective: Callable[[TensorDictBase], TensorDictBase],
@@ -86,17 +98,22 @@ class ProximalAscent:
         active = torch.ones(theta.batch_size, dtype=torch.bool, device=dev)
         taken = torch.zeros(theta.batch_size, dtype=torch.long, device=dev)
         history = []
-        for _ in range(K):
+        for k in range(K):
             out = objective(theta)
             loss_keys = [key for key in out.keys() if key.startswith("loss_")]
             grads = torch.autograd.grad(sum(out[key] for key in loss_keys), leaves)  # ∇(-F̃), task i in slice i
             gnorm = _per_task_norm(grads, nb)
             history.append(out.exclude(*loss_keys).detach().set("grad_norm", gnorm))
             active &= gnorm > self.nu
-            if not active.any():
+            # one host sync for the three decisions of this step
+            nonfinite, any_active, all_active = torch.stack(
+                [~torch.isfinite(gnorm).all(), active.any(), active.all()]).tolist()
+            if nonfinite:
+                raise NonFiniteError(self._diverged(k, gnorm, w))
+            if not any_active:
                 break
             with torch.no_grad():
-                if opt is None and bool(active.all()):
+                if opt is None and all_active:
                     torch._foreach_add_(leaves, list(grads), alpha=-self.beta)   # every task steps: one fused call
                 elif opt is None:
                     for p, g in zip(leaves, grads):
@@ -119,3 +136,19 @@ class ProximalAscent:
             grad_norm=history[-1]["grad_norm"],
             history=TensorDict.stack(history) if history else TensorDict(batch_size=[0]),
         )
+
+    def _diverged(self, k: int, gnorm: torch.Tensor, w: TensorDictBase) -> str:
+        """The message of a non-finite gradient norm at inner step ``k``."""
+        bad = (~torch.isfinite(gnorm)).nonzero().reshape(-1).tolist()
+        values = ", ".join(f"{v:.3g}" for v in gnorm[~torch.isfinite(gnorm)].tolist()[:3])
+        if k == 0:
+            largest = max((float(p.detach().abs().max()) for p in w.values(True, True)), default=float("nan"))
+            return (f"the inner gradient norm ‖∇F̃_i(θ^0)‖ is not finite ({values}) for task(s) {bad} at θ^0 = w, "
+                    f"before any inner step (the largest |w| is {largest:.3g}). Likely cause: w diverged (a meta "
+                    f"step size such as algo.alpha too large for these rewards), or the rewards or observations are "
+                    f"not finite.")
+        solver = "" if self.optimizer is None else " (with its inner.optimizer)"
+        return (f"the inner gradient norm ‖∇F̃_i(θ^{k})‖ is not finite ({values}) for task(s) {bad} after {k} inner "
+                f"step(s) of size β={self.beta:g}: the iterates θ^k diverged. Likely cause: the inner step size "
+                f"inner.beta={self.beta:g}{solver} is too large for these rewards; lower inner.beta (or set "
+                f"algo.normalize_advantages=true, which makes steps free of reward units).")

@@ -26,7 +26,7 @@ FAMILIES = {
     # Ant's healthy range made narrow, so that episodes end early (the estimator masks the steps after)
     "ant_dir": ["env=ant_dir", "tasks=direction", "policy=gaussian_mlp", "evaluator=sampled",
                 "sampler_backend=collector", "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
-                "policy.hidden=8", "+env.healthy_z_range=[0.2,0.75]"],
+                "policy.hidden=8", "+env.healthy_z_range=[0.2,0.75]", "algo.normalize_advantages=true"],
     "metaworld_ml1": ["env=metaworld_ml1", "tasks=metaworld_ml1", "policy=gaussian_mlp", "evaluator=sampled",
                       "sampler_backend=collector", "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
                       "tasks.num_eval_tasks=2", "policy.hidden=8", "evaluator.episodes=2"],

@@ -1,0 +1,192 @@
+"""Checks of a run's config before anything is built or written, and checks that numbers stayed finite.
+
+:func:`check_run_config` refuses a config whose top-level run keys (``iterations``, ``seed``, ``device``, ...) or
+whose step sizes and sizes (``algo.meta_batch_size``, ``inner.steps``, ``inner.beta``, every number under
+``algo`` and ``inner``) are out of range, with a :class:`ConfigError` that names the key and the allowed values.
+The trainer (and :func:`~memrl_trl.trainer.build`) calls it before it creates the run directory, so a refused run
+writes nothing. The checks are plain code rather than a Hydra structured-config schema, so that the config
+groups stay free to add keys (a new env's, a new solver's) without a schema to update. Components check
+their own arguments as well (e.g. :class:`~memrl_trl.adaptation.ProximalAscent`); these checks come first and
+name the Hydra key.
+
+:class:`NonFiniteError` is what a diverging run raises: a NaN or an Inf in w, in an inner iterate θ^k or θ̃, in a
+gradient or in a loss. :func:`nonfinite_entries` and :func:`all_finite` find them.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+__all__ = ["ConfigError", "NonFiniteError", "ON_NONFINITE", "all_finite", "check_device", "check_run_config",
+           "describe_nonfinite", "nonfinite_entries"]
+
+#: what ``on_nonfinite`` may be: ``stop`` the run, or ``skip`` the meta-iteration whose step was not finite
+ON_NONFINITE = ("stop", "skip")
+#: the largest seed accepted (the run derives further seeds from it, e.g. seed + 1 for the evaluation env)
+MAX_SEED = 2**31 - 1
+_DEVICE = re.compile(r"(cpu|cuda(:\d+)?)")
+
+
+class ConfigError(ValueError):
+    """A config value outside its allowed range; the message names the key, the value and what is allowed."""
+
+
+class NonFiniteError(FloatingPointError):
+    """A NaN or Inf appeared in the parameters, an iterate, a gradient or a loss; the message names where."""
+
+
+def _describe(value) -> str:
+    return f"{value!r} (a {type(value).__name__})" if isinstance(value, str) else repr(value)
+
+
+def _integer(key: str, value, low: int, high: int | None = None) -> int:
+    """``value`` as an int in [low, high], or a ConfigError naming ``key``."""
+    allowed = f"an integer >= {low}" if high is None else f"an integer in [{low}, {high}]"
+    ok = not isinstance(value, bool) and (
+        isinstance(value, int) or (isinstance(value, float) and math.isfinite(value) and value.is_integer()))
+    if not ok or value < low or (high is not None and value > high):
+        raise ConfigError(f"{key} must be {allowed}; got {_describe(value)}.")
+    return int(value)
+
+
+def _real(key: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{key} must be a finite number; got {_describe(value)}.")
+    return float(value)
+
+
+def _boolean(key: str, value) -> None:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{key} must be true or false; got {_describe(value)}.")
+
+
+def _select(cfg: DictConfig, key: str):
+    return OmegaConf.select(cfg, key, default=None, throw_on_missing=False)
+
+
+def check_device(key: str, device) -> str:
+    """``device`` if it names a device the run can use (``cpu``, ``cuda``, ``cuda:<i>``), else a ConfigError."""
+    if not isinstance(device, str) or not _DEVICE.fullmatch(device):
+        raise ConfigError(f"{key} must be cpu, cuda or cuda:<index>; got {_describe(device)}.")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"{key}={device} was asked for but torch sees no CUDA device (torch {torch.__version__}); "
+                          f"run with device=cpu or install a CUDA build of torch.")
+    return device
+
+
+def check_run_config(cfg: DictConfig) -> None:
+    """Refuse a run config with a value out of range, naming the key; returns None when the config is usable.
+
+    Checked: ``iterations``, ``eval_interval``, ``checkpoint_interval`` (integers >= 1), ``seed`` (an integer in
+    [0, 2^31 - 1]), ``gamma`` (in (0, 1]), ``num_threads`` (null or an integer >= 1), ``device`` and
+    ``env.device`` (cpu, cuda, cuda:<i>), ``resume``, ``progress``, ``exact`` (booleans), ``on_nonfinite``
+    (stop or skip), ``algo.meta_batch_size`` (an integer >= 1), ``inner.steps`` (an integer >= 1),
+    ``inner.beta`` (finite, > 0), ``inner.nu`` (finite, >= 0), and every number under ``algo`` and ``inner``
+    (finite).
+
+    Raises:
+        ConfigError: the first value out of range (a ``ValueError``).
+    """
+    for key in ("iterations", "eval_interval", "checkpoint_interval"):
+        _integer(key, cfg.get(key), 1)
+    _integer("seed", cfg.get("seed"), 0, MAX_SEED)
+    gamma = _real("gamma", cfg.get("gamma"))
+    if not 0.0 < gamma <= 1.0:
+        raise ConfigError(f"gamma must be in (0, 1]; got {gamma!r}.")
+    if cfg.get("num_threads") is not None:
+        _integer("num_threads", cfg.num_threads, 1)
+    for key in ("resume", "progress", "exact"):
+        if key in cfg:
+            _boolean(key, cfg[key])
+    on_nonfinite = cfg.get("on_nonfinite", "stop")
+    if on_nonfinite not in ON_NONFINITE:
+        raise ConfigError(f"on_nonfinite must be one of {', '.join(ON_NONFINITE)}; got {_describe(on_nonfinite)}.")
+    check_device("device", cfg.get("device", "cpu"))
+    env = cfg.get("env")
+    if isinstance(env, DictConfig) and env.get("device") is not None:
+        check_device("env.device", env.device)
+    algo, inner = cfg.get("algo"), cfg.get("inner")
+    if isinstance(algo, DictConfig) and "meta_batch_size" in algo:
+        _integer("algo.meta_batch_size (B)", algo.meta_batch_size, 1)
+    if isinstance(inner, DictConfig):
+        if "steps" in inner:
+            _integer("inner.steps (K)", inner.steps, 1)
+        if inner.get("beta") is not None and not _real("inner.beta (the inner step size β)", inner.beta) > 0:
+            raise ConfigError(f"inner.beta (the inner step size β) must be > 0; got {inner.beta!r}.")
+        if inner.get("nu") is not None and not _real("inner.nu (the stopping tolerance ν)", inner.nu) >= 0:
+            raise ConfigError(f"inner.nu (the stopping tolerance ν) must be >= 0; got {inner.nu!r}.")
+    for name, node in (("algo", algo), ("inner", inner)):
+        if isinstance(node, DictConfig):
+            _finite_numbers(name, OmegaConf.to_container(node, resolve=True))
+
+
+def _finite_numbers(prefix: str, node) -> None:
+    """Every float under ``node`` is finite (``inf`` step sizes and ``nan`` weights are refused)."""
+    items = node.items() if isinstance(node, Mapping) else enumerate(node) if isinstance(node, list) else ()
+    for key, value in items:
+        where = f"{prefix}.{key}" if isinstance(node, Mapping) else f"{prefix}[{key}]"
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{where} must be a finite number; got {value!r}.")
+        _finite_numbers(where, value)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# finiteness of tensors and TensorDicts
+
+
+def _leaves(obj) -> list[tuple[str, torch.Tensor]]:
+    if isinstance(obj, torch.Tensor):
+        return [("", obj)]
+    if hasattr(obj, "items") and hasattr(obj, "batch_size"):          # a TensorDict
+        return [(".".join(k) if isinstance(k, tuple) else str(k), v) for k, v in obj.items(True, True)]
+    if isinstance(obj, Mapping):
+        return [(str(k), v) for k, v in obj.items() if isinstance(v, torch.Tensor)]
+    return [(f"[{i}]", v) for i, v in enumerate(obj) if isinstance(v, torch.Tensor)]
+
+
+def all_finite(obj) -> bool:
+    """Whether every entry of a tensor, a TensorDict or a list of tensors is finite, with one host sync.
+
+    A per-leaf norm (no temporary the size of the parameters) is NaN or Inf exactly when a value is, or when the
+    values are so large that their norm overflows, which is divergence as well.
+    """
+    tensors = [v.detach() for _, v in _leaves(obj) if v.is_floating_point()]
+    if not tensors:
+        return True
+    norms = torch._foreach_norm(tensors)
+    return bool(torch.isfinite(torch.stack([n.to(norms[0].device).float() for n in norms])).all())
+
+
+def nonfinite_entries(obj, batch_dims: int = 0) -> list[str]:
+    """``"key: 3 NaN, 1 Inf (tasks [0, 2])"`` for every entry of ``obj`` that holds a NaN or Inf (slow path)."""
+    found = []
+    for key, value in _leaves(obj):
+        if not value.is_floating_point():
+            continue
+        v = value.detach()
+        nan, inf = int(torch.isnan(v).sum()), int(torch.isinf(v).sum())
+        if not nan and not inf:
+            continue
+        parts = [f"{n} {name}" for n, name in ((nan, "NaN"), (inf, "Inf")) if n]
+        where = ""
+        if batch_dims and v.dim() >= batch_dims:
+            bad = (~torch.isfinite(v)).reshape(*v.shape[:batch_dims], -1).any(-1)
+            where = f" (tasks {bad.reshape(-1).nonzero().reshape(-1).tolist()})"
+        found.append(f"{key or 'value'}: {', '.join(parts)}{where}")
+    return found
+
+
+def describe_nonfinite(obj, batch_dims: int = 0, limit: int = 3) -> str:
+    """A short list of the entries of ``obj`` that are not finite, for an error message."""
+    found = nonfinite_entries(obj, batch_dims)
+    if not found:
+        largest = max((float(v.detach().abs().max()) for _, v in _leaves(obj) if v.is_floating_point() and v.numel()),
+                      default=float("nan"))
+        return f"values up to |{largest:.3g}|, so large that their norm overflows to Inf"
+    more = f", and {len(found) - limit} more" if len(found) > limit else ""
+    return "; ".join(found[:limit]) + more
