@@ -521,3 +521,16 @@ def test_the_evaluate_log_does_not_call_a_step_before_k_K_by_that_name(good_run,
     evaluate_run(good_run[0], ["eval.max_steps=1", "eval.repeats=1", f"eval.out={tmp_path}"])
     line = next(r.getMessage() for r in caplog.records if "adaptation curve" in r.getMessage())
     assert "k=K=" not in line and re.search(r"at k=1 \(eval\.max_steps is below the K=2 steps of training\)", line)
+
+
+def test_mamls_own_inner_loop_does_not_read_a_nan_gradient_norm_as_converged():
+    from memrl_trl.adaptation.sampling import TrajectorySampler
+
+    parts = trainer.build(compose_cfg([*TINY, "algo=maml", "inner.nu=0.5"]))
+    algo = parts["algo"]
+    with torch.no_grad():
+        next(iter(algo.w.values(True, True))).view(-1)[0] = float("nan")
+    sampler = TrajectorySampler(parts["train_env"], parts["policy"])    # the trainer's sampler would refuse first
+    sampler.set_tasks(parts["tasks"].sample(algo.meta_batch_size, generator=parts["task_rng"]))
+    with pytest.raises(NonFiniteError, match=r"inner gradient norm ‖∇F̃_i\(θ\^0\)‖ is not finite"):
+        algo.step(sampler)

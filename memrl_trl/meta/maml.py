@@ -45,6 +45,7 @@ from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
 from memrl_trl.exact.oracle import is_exact
 from memrl_trl.meta.common import PolicyGradientMeta, like, per_task_norm
 from memrl_trl.objectives.policy_gradient import advantage_normalization, baseline_values, discounted_reward_to_go
+from memrl_trl.validation import NonFiniteError
 
 __all__ = ["MAML", "dice_surrogate", "magic_box"]
 
@@ -165,12 +166,14 @@ class MAML(PolicyGradientMeta):
         taken = torch.zeros(B, dtype=torch.long, device=dev)
         history = []
         gnorm = torch.zeros(B, device=dev)
-        for _ in range(K):
+        for step in range(K):
             value, diag = self.inner_objective(source, theta)
             leaves = [theta.get(k) for k in keys]
             grads = torch.autograd.grad(value.sum(), leaves, create_graph=create_graph)
             gnorm = per_task_norm([g.detach() for g in grads], 1)
             history.append(diag.set("grad_norm", gnorm))
+            if not bool(torch.isfinite(gnorm).all()):      # a NaN norm is not "converged": stop, naming the cause
+                raise NonFiniteError(self.inner._diverged(step, gnorm, w))
             active = active & (gnorm > self.inner.nu)
             if not active.any():
                 break
