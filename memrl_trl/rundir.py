@@ -32,7 +32,7 @@ except ImportError:                # not on POSIX: runs are not locked (a warnin
     fcntl = None
 
 __all__ = ["LOCK_NAME", "RUN_OUTPUTS", "RunDirBusy", "RunLock", "archive_outputs", "clean_temp_files",
-           "json_safe", "truncate_csv_logs", "write_json", "write_text"]
+           "json_safe", "truncate_csv_logs", "write_json", "write_text", "config_changes", "describe_changes"]
 
 log = logging.getLogger(__name__)
 
@@ -211,3 +211,29 @@ def truncate_csv_logs(root: str | os.PathLike, last_step: int) -> None:
             if step <= last_step:
                 rows[step] = line
         write_text(f, "".join(rows[s] + "\n" for s in sorted(rows)))
+
+
+def _flatten(node, prefix: str = "") -> dict:
+    out = {}
+    for key, value in node.items():
+        if isinstance(value, dict) and value:
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+_ABSENT = "<absent>"
+
+
+def config_changes(saved: dict, now: dict) -> dict[str, dict]:
+    """Every dotted key whose value differs between two configs (the config history's entries):
+    ``{"inner.beta": {"from": 0.02, "to": 0.05}, ...}``."""
+    a, b = _flatten(saved), _flatten(now)
+    return {k: {"from": a.get(k, _ABSENT), "to": b.get(k, _ABSENT)} for k in sorted(set(a) | set(b))
+            if a.get(k, _ABSENT) != b.get(k, _ABSENT)}
+
+
+def describe_changes(changes: dict) -> str:
+    """``config_changes`` as one line, e.g. ``inner.beta: 0.02 -> 0.05``."""
+    return ", ".join(f"{k}: {v['from']!r} -> {v['to']!r}" for k, v in changes.items()) or "none"

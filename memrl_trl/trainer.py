@@ -33,9 +33,7 @@ import inspect
 import logging
 import math
 import os
-import signal
 import socket
-import threading
 import time
 from pathlib import Path
 
@@ -49,9 +47,18 @@ from tqdm.auto import tqdm
 from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from memrl_trl.envs.family import env_facts, flat_task_fields, random_generators, task_index
+from memrl_trl.interrupts import RunInterrupted, Signals, SignalStop
 from memrl_trl.objectives.policy_gradient import sampled_return
 from memrl_trl.plotting import plot_inner_step_curves, plot_learning_curve
-from memrl_trl.rundir import RunLock, archive_outputs, clean_temp_files, truncate_csv_logs, write_json
+from memrl_trl.rundir import (
+    RunLock,
+    archive_outputs,
+    clean_temp_files,
+    config_changes,
+    describe_changes,
+    truncate_csv_logs,
+    write_json,
+)
 from memrl_trl.validation import NonFiniteError, all_finite, check_run_config, describe_nonfinite
 
 __all__ = ["train", "build", "build_policy", "RunInterrupted", "MAX_CONSECUTIVE_SKIPS"]
@@ -219,92 +226,6 @@ def build(cfg: DictConfig) -> dict:
     }
 
 
-class RunInterrupted(KeyboardInterrupt):
-    """A run stopped by SIGINT or SIGTERM after saving its last complete iteration (a ``KeyboardInterrupt``).
-
-    Attributes:
-        signum: the signal received.
-        iteration: the iteration saved in the checkpoint, or None when none was complete yet.
-        exit_code: 128 + ``signum`` (130 for SIGINT, 143 for SIGTERM), what ``train.py`` exits with.
-    """
-
-    def __init__(self, signum: int, iteration: int | None, path: Path):
-        self.signum, self.iteration, self.path = int(signum), iteration, path
-        self.exit_code = 128 + self.signum
-        saved = (f"saved iteration {iteration} to {path}; run again with the same run dir to resume"
-                 if iteration is not None else "no iteration was complete, nothing was saved")
-        super().__init__(f"{signal.Signals(self.signum).name} received: {saved}")
-
-    def __reduce__(self):           # picklable with its fields, e.g. back from a process-pool worker
-        return type(self), (self.signum, self.iteration, self.path)
-
-
-class _Stop(BaseException):
-    """Raised by the loop itself, between computations, when a signal has arrived."""
-
-
-class _Signals:
-    """SIGINT and SIGTERM handlers that only record the signal, as a context manager (main thread only).
-
-    Raising from a handler would land anywhere, e.g. inside a ``params.to_module(...)`` block, whose exit turns
-    the ``KeyboardInterrupt`` into an unrelated ``RuntimeError``; the loop reads the flag instead (``check``).
-    A second signal raises ``KeyboardInterrupt`` at once, except while the last iteration is being saved.
-    The previous handlers are restored on exit.
-    """
-
-    def __init__(self):
-        self.received: list[int] = []
-        self.saving = False
-        self._previous: dict[int, object] = {}
-
-    def __enter__(self) -> _Signals:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._previous[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def _handle(self, signum, frame) -> None:
-        self.received.append(signum)
-        if len(self.received) > 1 and not self.saving:
-            raise KeyboardInterrupt
-
-    def __exit__(self, *exc) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
-
-    @property
-    def signum(self) -> int | None:
-        return self.received[0] if self.received else None
-
-    def check(self) -> None:
-        if self.received:
-            raise _Stop
-
-
-def _flatten(node, prefix: str = "") -> dict:
-    out = {}
-    for key, value in node.items():
-        if isinstance(value, dict) and value:
-            out.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
-
-
-_ABSENT = "<absent>"
-
-
-def _config_changes(saved: dict, now: dict) -> dict[str, dict]:
-    """``{"inner.beta": {"from": 0.02, "to": 0.05}, ...}``: every dotted key whose value differs."""
-    a, b = _flatten(saved), _flatten(now)
-    return {k: {"from": a.get(k, _ABSENT), "to": b.get(k, _ABSENT)} for k in sorted(set(a) | set(b))
-            if a.get(k, _ABSENT) != b.get(k, _ABSENT)}
-
-
-def _describe_changes(changes: dict) -> str:
-    return ", ".join(f"{k}: {v['from']!r} -> {v['to']!r}" for k, v in changes.items()) or "none"
-
-
 def _key(key) -> str:
     return ".".join(key) if isinstance(key, tuple) else str(key)
 
@@ -381,17 +302,17 @@ class _Run:
             return
         key = next(k for k in sorted(set(theirs) | set(mine)) if theirs.get(k) != mine.get(k))
         shape = {k: list(d[key]) if key in d else "absent" for k, d in (("saved", theirs), ("now", mine))}
-        changed = _describe_changes({k: v for k, v in changes.items() if k != "iterations"})
+        changed = describe_changes({k: v for k, v in changes.items() if k != "iterations"})
         raise CheckpointError(
             f"{self.ckpt_path} does not fit this run's policy: w[{key}] has shape {shape['saved']} in the checkpoint "
             f"but {shape['now']} in this config (config values changed since it was written: {changed}). Resume "
             f"with the checkpoint's values of those keys. {_AFRESH}")
 
     def load(self, state: dict) -> dict:
-        """Continue from ``state``; returns the config changes since it was written (``_config_changes``)."""
+        """Continue from ``state``; returns the config changes since it was written (``config_changes``)."""
         p = self.parts
         now = OmegaConf.to_container(self.cfg, resolve=True)
-        changes = _config_changes(dict(state["config"]), now)
+        changes = config_changes(dict(state["config"]), now)
         self._check_fits(state, changes)
         try:
             self.algo.load_state_dict(state["algo"])
@@ -407,7 +328,7 @@ class _Run:
         except (RuntimeError, ValueError, KeyError, TypeError, IndexError) as err:
             raise CheckpointError(
                 f"{self.ckpt_path} could not be restored into this run ({type(err).__name__}: {err}); config values "
-                f"changed since it was written: {_describe_changes(changes)}. {_AFRESH}") from None
+                f"changed since it was written: {describe_changes(changes)}. {_AFRESH}") from None
         self.iteration = state["iteration"]
         self.history = list(state["history"])
         self.config_history = list(state.get("config_history") or
@@ -418,7 +339,7 @@ class _Run:
         if any(k != "iterations" for k in changes):
             log.warning("resuming %s at iteration %d with a changed config (%s); the run continues with the new "
                         "values, recorded in config_history.json", self.ckpt_path, self.iteration,
-                        _describe_changes({k: v for k, v in changes.items() if k != "iterations"}))
+                        describe_changes({k: v for k, v in changes.items() if k != "iterations"}))
         return changes
 
     def begin_segment(self, changes: dict | None) -> None:
@@ -541,11 +462,11 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
     check_run_config(cfg)
     out = _output_dir(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with RunLock(out), _Signals() as signals:
+    with RunLock(out), Signals() as signals:
         return _train(cfg, out, signals)
 
 
-def _train(cfg: DictConfig, out: Path, signals: _Signals) -> dict:
+def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
     clean_temp_files(out)
     ckpt_path = out / "checkpoints" / "last.pt"
     state = None
@@ -635,7 +556,7 @@ def _train(cfg: DictConfig, out: Path, signals: _Signals) -> dict:
                 run.save()
             bar.update(1)
     except BaseException as err:
-        if isinstance(err, (_Stop, KeyboardInterrupt)) or signals.received:
+        if isinstance(err, (SignalStop, KeyboardInterrupt)) or signals.received:
             saved = _save_last_complete(run, snapshot, signals)
             if not signals.received:
                 # a KeyboardInterrupt that no handler of ours saw (train() off the main thread, or raised by code)
@@ -644,7 +565,7 @@ def _train(cfg: DictConfig, out: Path, signals: _Signals) -> dict:
                 raise
             interrupted = RunInterrupted(signals.signum, saved, run.ckpt_path)
             log.warning("%s", interrupted)
-            raise interrupted from (None if isinstance(err, _Stop) else err)
+            raise interrupted from (None if isinstance(err, SignalStop) else err)
         if isinstance(err, NonFiniteError):
             t = run.iteration + 1 if phase == "step" else run.iteration
             where = f"iteration {t}" if phase == "step" else f"the evaluation at iteration {t}"
@@ -684,7 +605,7 @@ def _train(cfg: DictConfig, out: Path, signals: _Signals) -> dict:
     return summary
 
 
-def _save_last_complete(run: _Run, snapshot: dict | None, signals: _Signals) -> int | None:
+def _save_last_complete(run: _Run, snapshot: dict | None, signals: Signals) -> int | None:
     """Save ``snapshot`` (the state before the iteration that was cut short) unless the checkpoint is as new;
     returns the iteration the checkpoint holds. Signals are only recorded meanwhile."""
     signals.saving = True
