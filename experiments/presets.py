@@ -222,8 +222,9 @@ def plan(preset: str, algos: list[str], extra: list[str], T: int | None) -> tupl
 
 
 # keys that may differ between a cached run and the job without making the run another experiment: a run
-# trained for fewer iterations is continued from its checkpoint (as _common.run_trainings does)
-RESUMABLE = {"iterations", "eval_interval", "checkpoint_interval", "progress", "resume"}
+# trained for fewer iterations is continued from its checkpoint (as _common.run_trainings does); on_nonfinite only
+# acts on a run that diverged, which then has no result to reuse
+RESUMABLE = {"iterations", "eval_interval", "checkpoint_interval", "progress", "resume", "on_nonfinite"}
 
 
 def changed_settings(out: Path, overrides: list[str]) -> list[str]:
