@@ -13,7 +13,8 @@ defaults:
   - override /evaluator: sampled
 
 gamma: 0.99
-iterations: 300            # MEMRL's meta-iterations (K = 3 batches of 10k transitions each)
+iterations: 300            # MEMRL's meta-iterations (K = 3 batches of 10k transitions each, plus one
+                           # for the train metrics): 1.6-2.1 s each here, about 10 minutes in all
 eval_interval: 50
 checkpoint_interval: 10
 sampler_backend: collector # a simulator: the direct backend's transition() does not exist
