@@ -33,7 +33,32 @@ def _finite(value, name: str) -> float:
     return float(value)
 
 
-class HalfCheetahVelGymEnv(HalfCheetahEnv):
+class _OneParameterTask:
+    """``set_task`` / ``get_task`` of a task given by one number, kept in the attribute named ``field``, and the
+    task's reward: the env's own, with its forward term replaced by :meth:`forward` (``info["reward_forward"]``)."""
+
+    field = ""
+
+    def set_task(self, **task) -> None:
+        if set(task) != {self.field}:
+            raise TypeError(f"set_task takes one argument, {self.field}=...; got {sorted(task)}.")
+        setattr(self, self.field, _finite(task[self.field], self.field))
+
+    def get_task(self) -> dict:
+        return {self.field: getattr(self, self.field)}
+
+    def forward(self, x_velocity: float) -> float:
+        raise NotImplementedError
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        forward = self.forward(info["x_velocity"])
+        reward = reward - info["reward_forward"] + forward
+        info["reward_forward"] = forward
+        return obs, reward, terminated, truncated, info
+
+
+class HalfCheetahVelGymEnv(_OneParameterTask, HalfCheetahEnv):
     """HalfCheetah running at a target velocity: r = -|v_x - velocity| - ctrl_cost_weight·‖a‖².
 
     Args:
@@ -42,24 +67,17 @@ class HalfCheetahVelGymEnv(HalfCheetahEnv):
         **kwargs: the rest of gymnasium's ``HalfCheetahEnv`` arguments (``reset_noise_scale``, ``frame_skip``...).
     """
 
+    field = "velocity"
+
     def __init__(self, velocity: float = 1.0, ctrl_cost_weight: float = 0.05, **kwargs):
         super().__init__(ctrl_cost_weight=ctrl_cost_weight, **kwargs)
         self.set_task(velocity=velocity)
 
-    def set_task(self, velocity: float) -> None:
-        self.velocity = _finite(velocity, "velocity")
-
-    def get_task(self) -> dict:
-        return {"velocity": self.velocity}
-
-    def step(self, action):
-        obs, _, terminated, truncated, info = super().step(action)
-        forward = -abs(info["x_velocity"] - self.velocity)
-        info["reward_forward"] = forward
-        return obs, forward + info["reward_ctrl"], terminated, truncated, info
+    def forward(self, x_velocity: float) -> float:
+        return -abs(x_velocity - self.velocity)
 
 
-class HalfCheetahDirGymEnv(HalfCheetahEnv):
+class HalfCheetahDirGymEnv(_OneParameterTask, HalfCheetahEnv):
     """HalfCheetah running forwards (d = +1) or backwards (d = -1): r = d·v_x - ctrl_cost_weight·‖a‖².
 
     Args:
@@ -68,24 +86,17 @@ class HalfCheetahDirGymEnv(HalfCheetahEnv):
         **kwargs: the rest of gymnasium's ``HalfCheetahEnv`` arguments.
     """
 
+    field = "direction"
+
     def __init__(self, direction: float = 1.0, ctrl_cost_weight: float = 0.05, **kwargs):
         super().__init__(ctrl_cost_weight=ctrl_cost_weight, **kwargs)
         self.set_task(direction=direction)
 
-    def set_task(self, direction: float) -> None:
-        self.direction = _finite(direction, "direction")
-
-    def get_task(self) -> dict:
-        return {"direction": self.direction}
-
-    def step(self, action):
-        obs, _, terminated, truncated, info = super().step(action)
-        forward = self.direction * info["x_velocity"]
-        info["reward_forward"] = forward
-        return obs, forward + info["reward_ctrl"], terminated, truncated, info
+    def forward(self, x_velocity: float) -> float:
+        return self.direction * x_velocity
 
 
-class AntDirGymEnv(AntEnv):
+class AntDirGymEnv(_OneParameterTask, AntEnv):
     """Ant running forwards or backwards along x: gymnasium's Ant-v5 reward with the forward term d·v_x.
 
     r = d·forward_reward_weight·v_x + healthy_reward - ctrl_cost_weight·‖a‖² - contact_cost_weight·‖clip(cfrc_ext)‖²,
@@ -97,20 +108,11 @@ class AntDirGymEnv(AntEnv):
         **kwargs: gymnasium's ``AntEnv`` arguments (``ctrl_cost_weight``, ``include_cfrc_ext_in_observation``...).
     """
 
+    field = "direction"
+
     def __init__(self, direction: float = 1.0, **kwargs):
         super().__init__(**kwargs)
         self.set_task(direction=direction)
 
-    def set_task(self, direction: float) -> None:
-        self.direction = _finite(direction, "direction")
-
-    def get_task(self) -> dict:
-        return {"direction": self.direction}
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = super().step(action)
-        forward = self.direction * self._forward_reward_weight * info["x_velocity"]
-        reward = reward - info["reward_forward"] + forward
-        info["reward_forward"] = forward
-        return obs, reward, terminated, truncated, info
-
+    def forward(self, x_velocity: float) -> float:
+        return self.direction * self._forward_reward_weight * x_velocity
