@@ -242,7 +242,7 @@ def time_meta_iteration(extra: list[str], repeats: int) -> dict:
     torch.set_num_threads(1)                          # build() applies cfg.num_threads; keep the benchmark's
     algo, sampler, env = parts["algo"], parts["train_sampler"], parts["train_env"]
     sampler.set_tasks(parts["tasks"].sample(algo.meta_batch_size, generator=parts["task_rng"]))
-    timer = SimTimer(env._vec)
+    timer = SimTimer(env._vec, env)
     calls = [0]
     sample = sampler.sample
 
