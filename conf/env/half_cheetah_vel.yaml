@@ -8,6 +8,7 @@ num_trajectories: 10   # D: trajectories per task and inner step (the peers: 20)
 horizon: 100           # H (the peers: 100)
 action_scale: 10.0     # the simulator receives clip(a / 10, -1, 1), as the peers
 ctrl_cost_weight: 0.05 # weight of ‖a‖² (the peers: 0.05; gymnasium's HalfCheetah-v5 default: 0.1)
-simulator: auto        # auto = rollout: all sub-envs step in one mujoco.rollout call (~3x faster than gymnasium's
-                       # Python step; the same physics); gymnasium: each sub-env's own step
+simulator: auto        # auto = rollout: all sub-envs step in one mujoco.rollout call (the sampler makes 2.3-2.6x
+                       # the transitions/s of gymnasium's Python step; the same physics); gymnasium: each sub-env's
+                       # own step
 device: ${device}

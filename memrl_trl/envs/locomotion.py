@@ -93,8 +93,9 @@ class MujocoTaskEnv(EnvBase):
         simulator: how steps are simulated. ``"gymnasium"``: the vector env's ``step`` (each sub-env's own Python
             ``step``). ``"rollout"``: all B·D sub-envs advance in one call of MuJoCo's C ``rollout`` from their
             physics states, and the observation and reward are computed from the new states on arrays (families
-            that define :meth:`_state_outputs`: the HalfCheetahs; about 3× faster per step than gymnasium's
-            Python ``step``, with the same observations and rewards: tested). ``"auto"`` (default): ``"rollout"``
+            that define :meth:`_state_outputs`: the HalfCheetahs; the sampler then makes 2.3-2.6× the
+            transitions/s it makes with gymnasium's Python ``step``, with the same physics: tested, and
+            ``benchmarks/cheetah_sampling.py``). ``"auto"`` (default): ``"rollout"``
             where the family supports it. Resets always go through gymnasium (its reset noise and task setting).
         **env_kwargs: passed to the gymnasium env (e.g. ``ctrl_cost_weight``, ``reset_noise_scale``).
 
