@@ -147,6 +147,8 @@ class MujocoTaskEnv(EnvBase):
         self._tasks = TensorDict({f: torch.full((B, 1), float(self.default_task.get(f, lo)))
                                   for f, (lo, _) in self.task_fields.items()}, batch_size=[B])
         self._steps = torch.zeros(B, D, 1, dtype=torch.int64)
+        # the task each sub-env was last reset with, [B·D] per field: what its reward uses until its next reset
+        self._sub_env_tasks = {f: np.repeat(v.reshape(B).double().numpy(), D) for f, v in self._tasks.items()}
         if tasks is not None:
             self.set_task(tasks)
         self.set_seed(seed)
@@ -228,9 +230,10 @@ class MujocoTaskEnv(EnvBase):
         # one seed per sub-env, drawn for all of them whatever the mask, so the stream does not depend on which
         # sub-envs terminated; each reset sub-env gets its task first (gymnasium's reset then draws its noise)
         seeds = torch.randint(2**31 - 1, (B * D,), generator=self.rng).tolist()
-        fields = {k: v.reshape(B).tolist() for k, v in self._tasks.items()}
+        for k, v in self._tasks.items():
+            self._sub_env_tasks[k][mask] = np.repeat(v.reshape(B).double().numpy(), D)[mask]
         for i in np.flatnonzero(mask):
-            self._set_sub_env_task(i, {k: v[i // D] for k, v in fields.items()})
+            self._set_sub_env_task(i, {k: float(v[i]) for k, v in self._sub_env_tasks.items()})
         obs, info = self._vec.reset(seed=seeds, options={"reset_mask": mask})
         if self.simulator == "rollout":
             import mujoco
@@ -303,8 +306,9 @@ class MujocoTaskEnv(EnvBase):
         raise NotImplementedError
 
     def _row_tasks(self, field: str) -> np.ndarray:
-        """Each sub-env's value of a task field ``[B·D]`` (task row b for sub-envs b·D .. b·D + D - 1)."""
-        return np.repeat(self._tasks.get(field).reshape(-1).double().numpy(), self.batch_size[1])
+        """Each sub-env's value of a task field ``[B·D]``, as of its last reset (a ``set_task`` in between takes
+        effect at the next reset, as in the sub-envs' own gymnasium step)."""
+        return self._sub_env_tasks[field]
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         self._vec.close()

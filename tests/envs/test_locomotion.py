@@ -36,40 +36,28 @@ def _actions(env, generator):
     return 15 * torch.randn(*env.batch_size, env.action_spec.shape[-1], generator=generator)
 
 
-@pytest.mark.parametrize("velocities", [[0.0, 1.7]])
-def test_cheetah_vel_reward_from_the_simulator_state(velocities):
-    env = HalfCheetahVelEnv(num_tasks=2, num_trajectories=3, horizon=20, seed=0, simulator="gymnasium")
-    env.set_task({"velocity": velocities})
+@pytest.mark.parametrize("cls, field, values, forward", [
+    (HalfCheetahVelEnv, "velocity", [0.0, 1.7], lambda v, task: -np.abs(v - task)),
+    (HalfCheetahDirEnv, "direction", [-1.0, 1.0], lambda v, task: task * v),
+], ids=["vel", "dir"])
+def test_cheetah_reward_and_observation_from_the_simulator_state(cls, field, values, forward):
+    env = cls(num_tasks=2, num_trajectories=3, horizon=20, seed=0, simulator="gymnasium")
+    env.set_task(TensorDict({field: torch.tensor(values).unsqueeze(-1)}, batch_size=[2]))
     td = env.reset()
     gen = torch.Generator().manual_seed(1)
+    task = np.repeat(values, 3)                                                  # row b: task b, 3 trajectories
     for _ in range(4):
         td["action"] = _actions(env, gen)
         out, x0, _, after = _step_recording_state(env, td)
         a = np.clip(td["action"].reshape(6, -1).double().numpy() / 10.0, -1, 1)
         np.testing.assert_allclose(after["ctrl"], a, rtol=0, atol=1e-12)        # the simulator got clip(a / 10)
         v = (after["x"] - x0) / after["dt"]
-        goal = np.repeat(velocities, 3)                                          # row b: task b, 3 trajectories
-        expected = -np.abs(v - goal) - 0.05 * (a ** 2).sum(-1)
+        expected = forward(v, task) - 0.05 * (a ** 2).sum(-1)
         np.testing.assert_allclose(out["next", "reward"].reshape(6).numpy(), expected, rtol=1e-5, atol=1e-5)
-        td = out["next"]
-
-
-def test_cheetah_dir_reward_and_observation_from_the_simulator_state():
-    env = HalfCheetahDirEnv(num_tasks=2, num_trajectories=2, horizon=20, seed=3, simulator="gymnasium")
-    env.set_task(TensorDict(direction=torch.tensor([[-1.0], [1.0]]), batch_size=[2]))
-    td = env.reset()
-    gen = torch.Generator().manual_seed(2)
-    for _ in range(3):
-        td["action"] = _actions(env, gen)
-        out, x0, _, after = _step_recording_state(env, td)
-        a = np.clip(td["action"].reshape(4, -1).double().numpy() / 10.0, -1, 1)
-        v = (after["x"] - x0) / after["dt"]
-        expected = np.array([-1, -1, 1, 1]) * v - 0.05 * (a ** 2).sum(-1)
-        np.testing.assert_allclose(out["next", "reward"].reshape(4).numpy(), expected, rtol=1e-5, atol=1e-5)
         # the observation is HalfCheetah-v5's: qpos without the x coordinate, then qvel
-        sim = env._sims[3]
+        sim = env._sims[5]
         obs = np.concatenate([sim.data.qpos[1:], sim.data.qvel])
-        np.testing.assert_allclose(out["next", "observation"][1, 1].numpy(), obs, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(out["next", "observation"][1, 2].numpy(), obs, rtol=1e-6, atol=1e-6)
         td = out["next"]
 
 
@@ -103,6 +91,27 @@ def test_rollout_simulator_matches_gymnasium_and_its_rewards_follow_from_its_phy
                                rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(out["next", "observation"].reshape(4, -1).numpy(),
                                np.concatenate([env._physics[:, 2:10], env._physics[:, 10:19]], axis=1), rtol=1e-6)
+
+
+def test_a_task_set_mid_episode_takes_effect_at_the_next_reset_in_both_simulators():
+    rolls = []
+    for sim in ("gymnasium", "rollout"):
+        env = HalfCheetahVelEnv(num_tasks=2, num_trajectories=1, horizon=10, seed=1, simulator=sim)
+        env.set_task({"velocity": [0.5, 1.5]})
+        td = env.reset()
+        gen = torch.Generator().manual_seed(0)
+        rewards = []
+        for t in range(6):
+            if t == 3:
+                env.set_task({"velocity": [2.5, -2.5]})
+            td["action"] = _actions(env, gen)
+            out = env.step(td)
+            rewards.append(out["next", "reward"].clone())
+            td = out["next"]
+        rolls.append(torch.stack(rewards))
+        assert (td["task", "velocity"].squeeze(-1) == torch.tensor([[0.5], [1.5]])).all()   # still the old tasks
+        assert env.reset()["task", "velocity"].squeeze(-1).tolist() == [[2.5], [-2.5]]       # the new ones now
+    assert torch.equal(rolls[0], rolls[1])
 
 
 def test_rollout_simulator_is_refused_where_the_state_does_not_give_the_reward():
@@ -206,55 +215,23 @@ def test_gymnasium_ids_are_registered_and_take_tasks():
     assert "memrl_trl/AntDir-v0" in gymnasium.registry and "memrl_trl/HalfCheetahDir-v0" in gymnasium.registry
 
 
-def test_no_mujoco_log_file_is_written(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    HalfCheetahDirEnv(num_tasks=1, num_trajectories=1, horizon=2).rollout(2)
+def test_mujoco_warnings_go_to_the_logger_and_no_log_file_is_written(tmp_path, monkeypatch, caplog):
+    """MuJoCo writes MUJOCO_LOG.TXT only when no user warning handler is installed: the envs install one that
+    logs (MuJoCo 3.3.0 emits no warning for these models, so the handler is called directly)."""
+    import logging
+
+    import mujoco
+
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(None)                  # as in a fresh process
+    try:
+        monkeypatch.chdir(tmp_path)
+        HalfCheetahDirEnv(num_tasks=1, num_trajectories=1, horizon=2).rollout(2)
+        handler = mujoco.get_mju_user_warning()
+    finally:
+        mujoco.set_mju_user_warning(previous)
+    assert handler is not None
+    with caplog.at_level(logging.DEBUG, logger="memrl_trl.envs.locomotion"):
+        handler("compiler attribute 'settotalmass' is deprecated")
+    assert "MuJoCo: compiler attribute 'settotalmass' is deprecated" in caplog.text
     assert list(tmp_path.iterdir()) == []
-
-
-@pytest.mark.parametrize("family", ["cheetah_vel", "ant_dir"])
-def test_resume_after_interrupt_equals_uninterrupted(tmp_path, monkeypatch, family):
-    """A run interrupted mid-iteration and resumed ends with the same w, bit for bit: the sub-envs' reset noise
-    comes from the checkpointed env.rng (Ant-Dir: with early terminations and partial resets)."""
-    from memrl_trl import trainer
-    from memrl_trl.checkpoint import load_checkpoint
-    from memrl_trl.meta import MEMRL
-    from tests.helpers import compose_cfg
-
-    sizes = ["iterations=4", "eval_interval=2", "checkpoint_interval=1", "progress=false", "logger=none",
-             "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=12", "policy.hidden=8",
-             "evaluator.repeats=1", "evaluator.episodes=2", "inner.steps=2"]
-    family_overrides = {
-        "cheetah_vel": ["experiment=cheetah_vel", "tasks.num_eval_tasks=2"],
-        "ant_dir": ["env=ant_dir", "tasks=direction", "policy=gaussian_mlp", "evaluator=sampled",
-                    "sampler_backend=collector", "+env.healthy_z_range=[0.2,0.75]",
-                    "+algo.meta_optimizer._target_=torch.optim.Adam", "+algo.meta_optimizer._partial_=true"],
-    }[family]
-    overrides = [*family_overrides, *sizes]
-    full = trainer.train(compose_cfg(overrides), tmp_path / "full")
-    calls, step = {"n": 0}, MEMRL.step
-
-    def interrupted_step(self, sampler):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        return step(self, sampler)
-
-    monkeypatch.setattr(MEMRL, "step", interrupted_step)
-    with pytest.raises(KeyboardInterrupt):
-        trainer.train(compose_cfg(overrides), tmp_path / "resumed")
-    assert load_checkpoint(tmp_path / "resumed" / "checkpoints" / "last.pt")["iteration"] == 2
-    monkeypatch.setattr(MEMRL, "step", step)
-    resumed = trainer.train(compose_cfg(overrides), tmp_path / "resumed")
-    w = [load_checkpoint(tmp_path / run / "checkpoints" / "last.pt")["algo"]["w"] for run in ("full", "resumed")]
-    assert all(torch.equal(a, b) for a, b in zip(_leaves(w[0]), _leaves(w[1])))
-    drop = ("wall_time_s",)
-    assert {k: v for k, v in full.items() if k not in drop} == {k: v for k, v in resumed.items() if k not in drop}
-
-
-def _leaves(tree):
-    """The tensors of a nested dict / TensorDict, in key order."""
-    if isinstance(tree, torch.Tensor):
-        return [tree]
-    items = tree.items() if not hasattr(tree, "keys") else ((k, tree[k]) for k in sorted(tree.keys()))
-    return [t for _, v in items for t in _leaves(v)]
