@@ -89,11 +89,25 @@ POINT_TINY = ["experiment=point_nav", "algo.meta_batch_size=3", "env.num_traject
               "iterations=5", "checkpoint_interval=2", "inner.steps=2"]
 
 
-@pytest.mark.parametrize("family", ["grid", "point_nav"])
+#: tiny MuJoCo runs: their sub-envs' reset noise comes from the checkpointed env.rng (Ant-Dir: with early
+#: terminations and partial resets)
+MUJOCO_TINY = ["algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=12", "policy.hidden=8",
+               "evaluator.repeats=1", "evaluator.episodes=2", "inner.steps=2", "progress=false", "eval_interval=2",
+               "iterations=5", "checkpoint_interval=2"]
+RESUME_FAMILIES = {
+    "grid": [*TINY, "iterations=5", "checkpoint_interval=2", "inner=adam", "inner.steps=2",
+             "+algo.meta_optimizer._target_=torch.optim.Adam", "+algo.meta_optimizer._partial_=true"],
+    "point_nav": POINT_TINY,
+    "cheetah_vel": ["experiment=cheetah_vel", "tasks.num_eval_tasks=2", *MUJOCO_TINY],
+    "ant_dir": ["env=ant_dir", "tasks=direction", "policy=gaussian_mlp", "evaluator=sampled",
+                "sampler_backend=collector", "+env.healthy_z_range=[0.2,0.75]",
+                "+algo.meta_optimizer._target_=torch.optim.Adam", "+algo.meta_optimizer._partial_=true", *MUJOCO_TINY],
+}
+
+
+@pytest.mark.parametrize("family", sorted(RESUME_FAMILIES))
 def test_resume_after_interrupt_equals_uninterrupted(tmp_path, monkeypatch, family):
-    overrides = ([*TINY, "iterations=5", "checkpoint_interval=2", "inner=adam", "inner.steps=2",
-                  "+algo.meta_optimizer._target_=torch.optim.Adam", "+algo.meta_optimizer._partial_=true"]
-                 if family == "grid" else POINT_TINY)
+    overrides = RESUME_FAMILIES[family]
     full = trainer.train(compose_cfg(overrides), tmp_path / "full")
     w_full = load_checkpoint(tmp_path / "full" / "checkpoints" / "last.pt")["algo"]["w"]
 
