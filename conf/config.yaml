@@ -1,5 +1,8 @@
 # memrl-trl: one meta-training run. Groups mirror constructor arguments; swap any of them from the
 # command line (e.g. `python train.py inner=adam algo.lam=1`), sweep with -m.
+# How presets compose: a preset (experiment=...) picks an option per group and sets its own values; an explicit
+# group choice on the command line (inner=adam, policy=mlp, algo=reptile) replaces the preset's option and takes
+# that option's values unchanged; a value override (inner.beta=0.01) changes one value of whatever was chosen.
 defaults:
   - env: grid_navigation
   - tasks: paper
@@ -9,9 +12,11 @@ defaults:
   - evaluator: exact
   - logger: csv
   - _self_
-  - experiment: null    # a preset (experiment=paper|tuned|point_nav|...); the group defaults above are already
-                        # the paper's values, so the default run is the paper's experiment
-  - optional per_algo@_global_: ${experiment}/${algo}  # a preset's values for one algorithm (per_algo/<preset>/)
+  - experiment: tuned     # the recommended grid preset; experiment=paper is the paper's literal values, which are
+                          # also the groups' default options above (experiment=none: those options alone)
+  - optional per_algo@_global_: ${experiment}/${algo}   # a preset's values for one algorithm (per_algo/<preset>/)
+  - optional per_algo_inner@inner: ${experiment}/${inner}/${algo}   # and its inner solver, for the preset's own
+                          # inner option only (per_algo_inner/<preset>/<inner>/<algo>.yaml)
 
 seed: 0
 gamma: 0.99                # discount γ of every task's return J_i

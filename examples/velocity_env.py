@@ -6,8 +6,10 @@ episodes end early when the cart leaves the rail, so the estimator's done maskin
 
 Meta-train it with config alone (``examples/conf`` holds its env, task and policy configs)::
 
-    python train.py --config-dir examples/conf env=velocity tasks=velocity policy=plain_gaussian \\
-        evaluator=sampled
+    python train.py --config-dir examples/conf experiment=none env=velocity tasks=velocity \\
+        policy=plain_gaussian evaluator=sampled
+
+(``experiment=none``: the groups' default options, without the default grid preset's choices.)
 
 Task i: target velocity v*_i ∈ [-1, 1]. State (x, v), x_0 = 0, v_0 = 0; action a (a force, clipped to [-1, 1]);
 v' = v + 0.1 a, x' = x + 0.1 v'; reward -|v' - v*_i| - 0.05 a²; the episode terminates when |x'| > 1.5 (the cart
@@ -33,7 +35,7 @@ class VelocityEnv(EnvBase):
         self.observation_spec = Composite(
             observation=Unbounded(shape=(*bs, 2)),
             task=Composite(target_velocity=Bounded(-1.0, 1.0, shape=(*bs, 1)), shape=bs),
-            step_count=Bounded(0, self.horizon, shape=(*bs, 1), dtype=torch.int64),
+            elapsed_steps=Bounded(0, self.horizon, shape=(*bs, 1), dtype=torch.int64),
             shape=bs,
         )
         self.action_spec = Bounded(-1.0, 1.0, shape=(*bs, 1))
@@ -62,7 +64,7 @@ class VelocityEnv(EnvBase):
         return TensorDict(
             observation=torch.zeros(*bs, 2),
             task=TensorDict(target_velocity=self.targets.unsqueeze(1).expand(*bs, 1).clone(), batch_size=bs),
-            step_count=torch.zeros(*bs, 1, dtype=torch.int64),
+            elapsed_steps=torch.zeros(*bs, 1, dtype=torch.int64),
             batch_size=bs,
         )
 
@@ -73,12 +75,12 @@ class VelocityEnv(EnvBase):
         x = x + 0.1 * v
         target = tensordict["task", "target_velocity"]
         reward = -(v.unsqueeze(-1) - target).abs() - 0.05 * a.pow(2)
-        step_count = tensordict["step_count"] + 1
+        elapsed_steps = tensordict["elapsed_steps"] + 1
         terminated = (x.abs() > self.rail).unsqueeze(-1)
-        truncated = step_count >= self.horizon
+        truncated = elapsed_steps >= self.horizon
         return TensorDict(
             observation=torch.stack([x, v], -1),
             task=TensorDict(target_velocity=target, batch_size=tensordict.batch_size),
-            step_count=step_count, reward=reward, terminated=terminated, truncated=truncated,
+            elapsed_steps=elapsed_steps, reward=reward, terminated=terminated, truncated=truncated,
             done=terminated | truncated, batch_size=tensordict.batch_size,
         )

@@ -58,7 +58,7 @@ def step_size(T: int, eta: float) -> float:
 
 def overrides(T: int, nu: float, lam: float, smoothness: float, seed: int, eta: float) -> list[str]:
     """The train.py overrides of one run: Algorithm 1 with the exact oracle and α = η/(2√T)."""
-    return ["policy=tabular", "exact=true", "env.start=uniform", "logger=none", "progress=false",
+    return ["experiment=paper", "policy=tabular", "exact=true", "env.start=uniform", "logger=none", "progress=false",
             f"algo.lam={lam}", f"algo.alpha={step_size(T, eta)}", f"iterations={T}", f"seed={seed}",
             "inner.steps=10000", f"inner.beta={1 / (lam + smoothness)}", f"inner.nu={nu or EXACT_TOL}"]
 

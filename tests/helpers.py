@@ -1,5 +1,6 @@
 """Shared helpers for tests that compose the project's Hydra config."""
 
+import math
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
@@ -7,16 +8,21 @@ from hydra import compose, initialize_config_dir
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
 
+#: the paper's grid: the setting most tests shrink (the default run is experiment=tuned); a later experiment=...
+#: in the same override list wins, as on Hydra's command line
+PAPER = "experiment=paper"
+
 #: overrides that make a run take about a second
 TINY = [
-    "iterations=3", "eval_interval=2", "checkpoint_interval=1", "progress=false",
+    PAPER, "iterations=3", "eval_interval=2", "checkpoint_interval=1", "progress=false",
     "env.num_trajectories=3", "env.horizon=6", "policy.hidden=8", "inner.steps=2",
 ]
 
 
 def compose_cfg(overrides=()):
+    """The project's config for ``overrides`` on top of the paper's grid (unless they name another preset)."""
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config", overrides=list(overrides))
+        return compose(config_name="config", overrides=[PAPER, *overrides])
 
 
 class RecordingSampler:
@@ -49,3 +55,14 @@ def run_quick_benchmark(name: str, out) -> tuple[str, dict]:
                           cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc.stdout, json.loads((out / f"{name}.json").read_text())
+
+
+def optimal_return_by_hand(goal, cfg):
+    """J* of a grid goal, by hand: from a start L = ‖goal - start‖₁ moves away the best policy walks a shortest
+    path, then pauses on the goal, so step h earns r = exp(-max(L - h - 1, 0)) and J* = Σ_{h<H} γ^h r_h
+    (averaged over the cells when the start is uniform)."""
+    size, horizon, gamma, start = cfg.env.size, cfg.env.horizon, cfg.gamma, cfg.env.start
+    cells = [(x, y) for x in range(-size, size + 1) for y in range(-size, size + 1)]
+    starts = cells if start == "uniform" else [tuple(start)]
+    L = [abs(goal[0] - x) + abs(goal[1] - y) for x, y in starts]
+    return sum(gamma**h * math.exp(-max(n - h - 1, 0)) for n in L for h in range(horizon)) / len(starts)

@@ -37,7 +37,7 @@ FAMILY = {
 def test_every_config_composes_and_builds(group, option):
     if group == "experiment" and option.endswith("_sweep"):
         pytest.skip("sweep configs are exercised by -m runs")
-    if group == "per_algo":
+    if group in ("per_algo", "per_algo_inner"):
         pytest.skip("per-algorithm preset values are composed by their experiment (test_presets.py)")
     cfg = compose_cfg([f"{group}={option}", *FAMILY.get((group, option), [])])
     OmegaConf.to_container(cfg, resolve=True)           # every interpolation resolves
@@ -52,8 +52,8 @@ def test_every_config_composes_and_builds(group, option):
     parts["eval_sampler"].close()
 
 
-def test_default_run_is_the_papers_experiment():
-    cfg = compose_cfg()
+def test_experiment_paper_is_the_papers_literal_values():
+    cfg = compose_cfg(["experiment=paper"])
     assert (cfg.algo.lam, cfg.algo.alpha, cfg.inner.beta, cfg.gamma) == (2.0, 0.1, 0.02, 0.99)
     assert (cfg.algo.meta_batch_size, cfg.env.num_trajectories, cfg.inner.steps) == (2, 10, 8)
     assert len(cfg.tasks.goal) == 3 and cfg.iterations >= 120 and cfg.env.size == 5

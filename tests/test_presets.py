@@ -58,7 +58,7 @@ def test_tuned_sweep_is_a_hydra_sweep_over_the_tuned_preset():
 
 def test_sweep_runs_under_train_py_and_the_report_tabulates_it(tmp_path):
     sweep = tmp_path / "sweep"
-    subprocess.run([sys.executable, "train.py", "-m", "experiment=tuned_sweep", *TINY, "iterations=1",
+    subprocess.run([sys.executable, "train.py", "-m", *TINY, "experiment=tuned_sweep", "iterations=1",
                     "algo.entropy_coeff=0,0.1", "policy.hidden=8", "inner.steps=2", "seed=0",
                     f"hydra.sweep.dir={sweep}"], cwd=ROOT, check=True, capture_output=True, timeout=300)
     assert len(list(sweep.glob("*/summary.json"))) == 2

@@ -34,8 +34,8 @@ from tests.helpers import ROOT, TINY, compose_cfg
 
 FORK = multiprocessing.get_context("fork")
 #: a tiny run that goes on until it is stopped: evaluations only at t = 0 (and at the end), a checkpoint each step
-SIGNAL_BASE = ["eval_interval=1000", "checkpoint_interval=1", "progress=false", "env.num_trajectories=3",
-               "env.horizon=6", "policy.hidden=8", "inner.steps=2"]
+SIGNAL_BASE = ["experiment=paper", "eval_interval=1000", "checkpoint_interval=1", "progress=false",
+               "env.num_trajectories=3", "env.horizon=6", "policy.hidden=8", "inner.steps=2"]
 EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
 

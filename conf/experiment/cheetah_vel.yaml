@@ -11,6 +11,7 @@ defaults:
   - override /tasks: half_cheetah_vel
   - override /policy: gaussian_mlp
   - override /evaluator: sampled
+  - override /inner: peers     # K = 1 plain step of 0.1 (MEMRL and Reptile: per_algo_inner/)
 
 gamma: 0.99
 iterations: 300            # MEMRL's meta-iterations (K = 3 batches of 10k transitions each, plus one
@@ -30,6 +31,3 @@ algo:
   meta_optimizer:          # Adam on each method's meta-direction (pytorch-maml-rl: TRPO with max KL 0.01)
     _target_: torch.optim.Adam
     _partial_: true
-inner:
-  steps: 1                 # K = 1 for the MAML-style methods (the peers: 1)
-  beta: 0.1                # the inner step size (the peers: 0.1)

@@ -10,6 +10,7 @@ defaults:
   - override /tasks: metaworld_ml1
   - override /policy: gaussian_mlp
   - override /evaluator: sampled
+  - override /inner: peers     # K = 1 plain step of 0.1 (MEMRL and Reptile: per_algo_inner/)
 
 gamma: 0.99
 iterations: 60
@@ -31,6 +32,3 @@ algo:
   meta_optimizer:
     _target_: torch.optim.Adam
     _partial_: true
-inner:
-  steps: 1
-  beta: 0.1

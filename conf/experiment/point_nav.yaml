@@ -11,6 +11,7 @@ defaults:
   - override /tasks: point_navigation
   - override /policy: gaussian_mlp
   - override /evaluator: sampled
+  - override /inner: peers     # K = 1 plain step of 0.1 (MEMRL and Reptile: per_algo_inner/)
 
 gamma: 0.99
 iterations: 500            # MEMRL's meta-iterations (3 batches each: 60M sampled transitions, about 3 minutes
@@ -29,6 +30,3 @@ algo:
   meta_optimizer:          # Adam on each method's meta-direction (pytorch-maml-rl: TRPO with max KL 0.01)
     _target_: torch.optim.Adam
     _partial_: true
-inner:
-  steps: 1                 # K = 1 for the MAML-style methods (pytorch-maml-rl: num-steps 1)
-  beta: 0.1                # the inner step size (pytorch-maml-rl: fast-lr 0.1)

@@ -1,33 +1,19 @@
 # @package _global_
-# The recommended preset: the same algorithm as experiment=paper (the Moreau-envelope inner problem
-# max_θ J̃_i(θ) - λ/2‖θ - w‖² with the paper's λ = 2, and step 8's aggregation of λ(θ̃_i - w) over B = 2
-# tasks), with the choices the paper leaves free set so that adaptation works. Found by the sweep in
-# experiment/tuned_sweep.yaml; results and the exploration behind it: experiments/results/tuned_*.md.
+# The recommended grid preset and the default run (`python train.py`, `make train`): MEMRL's Moreau-envelope inner
+# problem max_θ J̃_i(θ) - λ/2‖θ - w‖² with the paper's λ = 2 on its 11×11 grid and 3 goals, B = 2 tasks per
+# iteration, with the choices the paper leaves free set so that adaptation works. Where it differs from the paper
+# (experiment=paper): Adam inner steps, K = 24, β = 0.005 (inner/tuned.yaml); width 256 (policy/mlp_wide.yaml);
+# Adam on step 8's direction, a leave-one-out baseline and an entropy bonus (algo/memrl_tuned.yaml); D = 20.
+# Found by the sweep in experiment/tuned_sweep.yaml; results: docs/results/grid.md.
+# It picks an option per group and names only its own values, so an explicit group choice on the command line
+# (`inner=sgd`, `policy=mlp`, `algo=reptile`) takes that option's values unchanged.
 defaults:
   - override /tasks: paper
-  - override /inner: adam
-  - override /algo: memrl
+  - override /inner: tuned
+  - override /policy: mlp_wide
+  - override /algo: memrl_tuned
 
-gamma: 0.99
 iterations: 120
 sampler_backend: direct     # the same batches as TorchRL's Collector from the same seeds, without its per-step cost
 env:
   num_trajectories: 20      # D: 20 trajectories per task and inner step (paper: 10), for a less noisy ∇J̃
-  size: 5
-policy:
-  hidden: 256               # open in the paper; a wider MLP changes the policy as much for a smaller ‖θ - w‖²,
-                            # so the proximal term lets adaptation go further (64: adaptation stalls near 0.7)
-algo:
-  lam: 2.0                  # λ as in the paper
-  alpha: 0.003              # the meta-optimizer's learning rate on -λ(θ̃ - w)
-  meta_batch_size: 2        # B as in the paper
-  baseline: leave_one_out   # unbiased variance reduction of eq. 8-9 (the mean R^h of the other D-1 trajectories)
-  entropy_coeff: 0.1        # entropy bonus in F̃: without it the pause action dies out before the estimator
-                            # sees its value on the goal, and adapted policies bounce around the goal (≈0.7)
-  meta_optimizer:           # Adam on the meta-gradient λ(θ̃ - w) of step 8: per-parameter step sizes, so tasks
-    _target_: torch.optim.Adam   # whose J̃ is still flat are not drowned out by the others
-    _partial_: true
-inner:                      # Adam on -F̃ (any first-order method may solve the inner problem, Section II-B)
-  steps: 24                 # K: 24 small steps (paper: 8); k = 1 already switches to the task's side of the grid,
-  beta: 0.005               # β: the remaining steps sharpen the path and the pause on the goal
-  nu: 0.0

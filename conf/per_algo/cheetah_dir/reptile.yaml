@@ -1,6 +1,3 @@
 # Reptile on HalfCheetah-Dir: MEMRL's inner solver without the proximal term.
 algo:
   epsilon: 0.003 # Adam's learning rate on mean_i θ̃_i - w, as MEMRL's
-inner:
-  steps: 3       # K = 3, as MEMRL (with K = 1 Reptile's direction is a multitask gradient step)
-  beta: 0.1

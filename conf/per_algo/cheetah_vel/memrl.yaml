@@ -2,6 +2,3 @@
 algo:
   lam: 1.0       # λ: with β = 0.1 the proximal pull is a tenth of the distance to w per inner step
   alpha: 0.003   # Adam's learning rate on the envelope gradient mean_i λ(θ̃_i - w)
-inner:
-  steps: 3       # K = 3: with K = 1 plain ascent, step 8 is the multitask gradient, so meta-learning needs K >= 2
-  beta: 0.1      # the peers' inner step size

@@ -6,7 +6,3 @@ algo:
   alpha: 0.003   # Adam's learning rate on the envelope gradient mean_i λ(θ̃_i - w): with 0.01 the adapted return
                  # peaked near t = 100 and then fell (-10 to -20 by t = 500, one seed), 0.003 holds it (-10 at
                  # t = 350), 0.001 climbs more slowly
-inner:
-  steps: 3       # K = 3: with K = 1 plain ascent, step 8 is the multitask gradient (docs: the K = 1 remark),
-                 # so meta-learning needs K >= 2; 3 steps of the peers' size 0.1
-  beta: 0.1
