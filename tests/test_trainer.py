@@ -9,19 +9,21 @@ from omegaconf import OmegaConf
 from memrl_trl import trainer
 from memrl_trl.checkpoint import load_checkpoint
 from memrl_trl.meta import MEMRL
-from tests.helpers import ROOT, TINY, compose_cfg
+from tests.helpers import ROOT, TINY, compose_cfg, optimal_return_by_hand
 
 CONTRACT_TASK_KEYS = {"goal", "optimal_return", "meta_return", "adapted_return", "normalized_adapted_return"}
 
 
-def _check_summary(summary, iterations):
+def _check_summary(summary, iterations, cfg):
     assert {"algo", "iterations", "wall_time_s", "seed", "tasks", "normalized_adapted_return_mean",
             "normalized_meta_return_mean"} <= set(summary)
     assert summary["iterations"] == iterations and len(summary["tasks"]) == 3
     for task in summary["tasks"]:
         assert CONTRACT_TASK_KEYS <= set(task)
-        assert 0 < task["adapted_return"] <= task["optimal_return"]
-        assert task["normalized_adapted_return"] == pytest.approx(task["adapted_return"] / task["optimal_return"])
+        j_star = optimal_return_by_hand(task["goal"], cfg)
+        assert task["optimal_return"] == pytest.approx(j_star, rel=1e-5)
+        assert 0 < task["adapted_return"] <= j_star
+        assert task["normalized_adapted_return"] == pytest.approx(task["adapted_return"] / j_star, rel=1e-5)
 
 
 def test_train_py_writes_the_run_contract(tmp_path):
@@ -29,7 +31,7 @@ def test_train_py_writes_the_run_contract(tmp_path):
     subprocess.run([sys.executable, "train.py", *TINY, f"hydra.run.dir={run}"], cwd=ROOT, check=True,
                    capture_output=True, timeout=300)
     summary = json.loads((run / "summary.json").read_text())
-    _check_summary(summary, 3)
+    _check_summary(summary, 3, OmegaConf.load(run / ".hydra" / "config.yaml"))
     assert summary["algo"] == "memrl"
     rows = (run / "metrics" / "scalars" / "train" / "adapted_return.csv").read_text().splitlines()
     assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3]
@@ -43,7 +45,8 @@ def test_train_py_writes_the_run_contract(tmp_path):
 
 @pytest.mark.parametrize("command", [
     ["experiment=point_nav"],
-    ["--config-dir", "examples/conf", "env=velocity", "tasks=velocity", "policy=plain_gaussian", "evaluator=sampled"],
+    ["--config-dir", "examples/conf", "experiment=none", "env=velocity", "tasks=velocity", "policy=plain_gaussian",
+     "evaluator=sampled"],
 ], ids=["point_nav", "user_env_and_plain_module_actor"])
 def test_train_py_runs_other_families_with_config_only(tmp_path, command):
     """The documented commands (README, docs/task_families.md), shrunk: summary, figures and checkpoint."""

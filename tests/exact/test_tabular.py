@@ -1,3 +1,6 @@
+import itertools
+import math
+
 import pytest
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -73,23 +76,75 @@ def test_policy_probs_of_stacked_params_match_each_task(paper_goals):
         torch.testing.assert_close(stacked[i], grid.policy_probs(actor, theta[i]))
 
 
-def test_greedy_path_follows_the_argmax():
+@pytest.mark.parametrize("action, cells", [
+    (0, [[0, 0]] * 5),                                    # pause
+    (1, [[0, 0], [0, 1], [0, 2], [0, 3], [0, 4]]),        # up: +y
+    (2, [[0, 0], [0, -1], [0, -2], [0, -3], [0, -4]]),    # down: -y
+    (3, [[0, 0], [1, 0], [2, 0], [3, 0], [4, 0]]),        # right: +x
+    (4, [[0, 0], [-1, 0], [-2, 0], [-3, 0], [-4, 0]]),    # left: -x
+], ids=["pause", "up", "down", "right", "left"])
+def test_greedy_path_follows_the_argmax(action, cells):
     grid = TabularGrid(size=5, horizon=4, start=(0, 0))
     probs = torch.zeros(grid.num_states, 5)
-    probs[:, 3] = 1.0                                                     # always right
-    path = grid.greedy_path(probs)
-    assert path.tolist() == [[0, 0], [1, 0], [2, 0], [3, 0], [4, 0]]
+    probs[:, action] = 1.0
+    assert grid.greedy_path(probs).tolist() == cells
 
 
-@pytest.mark.parametrize("start", ["uniform", (0, 0)])
-def test_occupancy_weights_the_rewards_into_the_return(paper_goals, start):
-    grid = TabularGrid(size=5, horizon=7, gamma=0.9, start=start)
-    probs = torch.softmax(torch.randn(3, grid.num_states, 5, generator=torch.Generator().manual_seed(0)), -1)
-    occ = grid.occupancy(probs)                                                  # [3, S]
-    assert occ.shape == (3, grid.num_states) and bool((occ >= 0).all())
-    torch.testing.assert_close(occ.sum(-1), grid.discounts.sum().expand(3))     # Σ_s Σ_h γ^h d_h(s)
-    J = (occ.unsqueeze(-1) * probs * grid.rewards(paper_goals)).sum((-2, -1))
-    torch.testing.assert_close(J, grid.expected_return(probs, paper_goals))
+#: the paper's moves (Section IV) in action order, written out here rather than read from the library
+MOVES = [(0, 0), (0, 1), (0, -1), (1, 0), (-1, 0)]          # pause, up, down, right, left; x first
+
+
+def _brute_force(size, horizon, gamma, start, probs, goal):
+    """(J, occupancy) by summing over every start cell and every one of the 5^H action sequences.
+
+    Independent of ``TabularGrid``: moves from :data:`MOVES`, cells indexed x-major as (x + size)·(2·size + 1) +
+    (y + size), off-grid moves clipped to the border, r = exp(-‖s' - goal‖₁), P(path) = d_0(s_0) Π_h π_h(a_h|s_h).
+    ``probs`` is ``[S, A]`` or ``[H, S, A]`` (one policy per step).
+    """
+    side = 2 * size + 1
+    table = probs.tolist() if probs.dim() == 3 else [probs.tolist()] * horizon
+    cells = [(x, y) for x in range(-size, size + 1) for y in range(-size, size + 1)]
+    starts = cells if start == "uniform" else [tuple(start)]
+    gx, gy = goal
+    J, occ = 0.0, [0.0] * side**2
+    for x0, y0 in starts:
+        for actions in itertools.product(range(5), repeat=horizon):
+            p, ret, (x, y), visited = 1.0 / len(starts), 0.0, (x0, y0), []
+            for h, a in enumerate(actions):
+                s = (x + size) * side + (y + size)
+                visited.append(s)
+                p *= table[h][s][a]
+                x = min(max(x + MOVES[a][0], -size), size)
+                y = min(max(y + MOVES[a][1], -size), size)
+                ret += gamma**h * math.exp(-(abs(x - gx) + abs(y - gy)))
+            J += p * ret
+            for h, s in enumerate(visited):     # Σ_h γ^h P(s_h = s), summed over the paths through s
+                occ[s] += p * gamma**h
+    return J, occ
+
+
+@pytest.mark.parametrize("time_dependent", [False, True], ids=["stationary", "per_step"])
+@pytest.mark.parametrize("start", [(1, -1), "uniform"], ids=["fixed", "uniform"])
+def test_return_and_occupancy_equal_a_brute_force_sum_over_action_sequences(start, time_dependent):
+    """Every path of a 5×5 grid over H = 3 steps, weighted by its probability: the DP's J_i and occupancy agree.
+
+    The goals and the policy are asymmetric, so swapping two moves (up/down, left/right) changes both.
+    """
+    size, H, gamma = 2, 3, 0.8
+    goals = torch.tensor([[2.0, 1.0], [-1.0, 2.0], [0.0, -2.0]])
+    grid = TabularGrid(size=size, horizon=H, gamma=gamma, start=start)
+    shape = (3, H, grid.num_states, 5) if time_dependent else (3, grid.num_states, 5)
+    probs = torch.softmax(2 * torch.randn(shape, generator=torch.Generator().manual_seed(3), dtype=torch.float64),
+                          -1).float()
+    J = grid.expected_return(probs, goals, time_dependent=time_dependent)
+    for i in range(3):
+        J_ref, occ_ref = _brute_force(size, H, gamma, start, probs[i], goals[i].tolist())
+        assert J[i].item() == pytest.approx(J_ref, rel=1e-5)
+        if not time_dependent:
+            torch.testing.assert_close(grid.occupancy(probs[i]), torch.tensor(occ_ref), rtol=1e-5, atol=1e-7)
+    if not time_dependent:
+        occ = grid.occupancy(probs)                                                  # [3, S]
+        torch.testing.assert_close(occ.sum(-1), torch.full((3,), 1 + gamma + gamma**2))   # Σ_s Σ_h γ^h d_h(s)
 
 
 def test_occupancy_of_two_steps_by_hand():

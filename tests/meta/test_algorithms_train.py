@@ -5,24 +5,28 @@ import subprocess
 import sys
 
 import pytest
+from omegaconf import OmegaConf
 
 from memrl_trl import trainer
 from memrl_trl.exact import ExactOracle
-from tests.helpers import ROOT, TINY, compose_cfg
+from tests.helpers import ROOT, TINY, compose_cfg, optimal_return_by_hand
 
 ALGOS = ["memrl", "maml", "fomaml", "reptile", "multitask"]
 CONTRACT_TASK_KEYS = {"goal", "optimal_return", "meta_return", "adapted_return", "normalized_adapted_return"}
 
 
-def _check_contract(summary, algo, iterations=3):
+def _check_contract(summary, algo, cfg, iterations=3):
     assert {"algo", "iterations", "wall_time_s", "seed", "tasks", "normalized_adapted_return_mean",
             "normalized_meta_return_mean"} <= set(summary)
     assert summary["algo"] == algo and summary["iterations"] == iterations
     assert len(summary["tasks"]) == 3
     for task in summary["tasks"]:
         assert CONTRACT_TASK_KEYS <= set(task)
-        assert 0 < task["adapted_return"] <= task["optimal_return"]
-        assert task["normalized_adapted_return"] == pytest.approx(task["adapted_return"] / task["optimal_return"])
+        j_star = optimal_return_by_hand(task["goal"], cfg)
+        assert task["optimal_return"] == pytest.approx(j_star, rel=1e-5)
+        assert 0 < task["adapted_return"] <= j_star
+        assert task["normalized_adapted_return"] == pytest.approx(task["adapted_return"] / j_star, rel=1e-5)
+        assert task["normalized_meta_return"] == pytest.approx(task["meta_return"] / j_star, rel=1e-5)
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -31,7 +35,8 @@ def test_train_py_runs_every_algorithm(tmp_path, algo):
     proc = subprocess.run([sys.executable, "train.py", f"algo={algo}", *TINY, "logger=none", f"hydra.run.dir={run}"],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    _check_contract(json.loads((run / "summary.json").read_text()), algo)
+    cfg = OmegaConf.load(run / ".hydra" / "config.yaml")
+    _check_contract(json.loads((run / "summary.json").read_text()), algo, cfg)
 
 
 @pytest.mark.parametrize("algo", ["maml", "memrl"])
@@ -41,7 +46,7 @@ def test_exact_oracle_runs_are_deterministic_given_the_seed(tmp_path, algo):
     assert isinstance(parts["train_sampler"], ExactOracle) and isinstance(parts["eval_sampler"], ExactOracle)
     a = trainer.train(cfg, tmp_path / "a")
     b = trainer.train(cfg, tmp_path / "b")
-    _check_contract(a, algo)
+    _check_contract(a, algo, cfg)
     # With exact gradients the training is deterministic: sampling only enters the sampled diagnostics.
     assert [t["adapted_return"] for t in a["tasks"]] == [t["adapted_return"] for t in b["tasks"]]
     assert [t["meta_return"] for t in a["tasks"]] == [t["meta_return"] for t in b["tasks"]]

@@ -40,12 +40,29 @@ def _exact_grad(oracle, theta):
     return TensorDict(dict(zip(t.keys(True, True), grads)), batch_size=t.batch_size)
 
 
-def _estimator_grad(actor, batch, theta):
-    """Per-task ∇J̃_i(θ_i) of the paper's estimator (eq. 8-9) on a recorded batch."""
-    loss = PolicyGradientLoss(actor, gamma=0.99)
-    t = theta.clone().requires_grad_(True)
-    grads = torch.autograd.grad(-loss(batch, params=t)["loss_objective"], list(t.values(True, True)))
-    return TensorDict(dict(zip(t.keys(True, True), grads)), batch_size=t.batch_size)
+def _estimator_grad(actor, batch, theta, gamma=0.99):
+    """Per-task ∇J̃_i(θ_i) of the paper's estimator (eq. 8-9) on a recorded batch, by a plain loop.
+
+    For task i and each trajectory j: g_ij = ∇ Σ_h log π(a_h|s_h; θ_i) R^h with R^h = Σ_{l≥h} γ^l r_l (γ^l from the
+    episode start) and log π the log-softmax of the network's logits under θ_i alone (unstacked); ∇J̃_i is the
+    mean of g_ij over j. Written without the project's loss, so that a bug there shows.
+    """
+    B, D, H = batch.batch_size
+    net = actor.module[0].module                                   # observation -> logits
+    grads = []
+    for i in range(B):
+        t = theta[i].detach().clone().requires_grad_(True)
+        total = 0.0
+        for j in range(D):
+            with t.to_module(actor, preserve_module_state=False):
+                log_pi = torch.log_softmax(net(batch["observation"][i, j]), -1)          # [H, 5]
+            r = batch["next", "reward"][i, j].reshape(H).tolist()
+            for h in range(H):
+                R_h = sum(gamma**l * r[l] for l in range(h, H))
+                total = total + log_pi[h, batch["action"][i, j, h]] * R_h
+        g = torch.autograd.grad(total / D, list(t.values(True, True)))
+        grads.append(TensorDict(dict(zip(t.keys(True, True), g)), batch_size=[]))
+    return TensorDict.stack(grads)
 
 
 def test_reptile_update_is_w_plus_epsilon_times_mean_displacement():

@@ -1,3 +1,5 @@
+import itertools
+
 import pytest
 import torch
 
@@ -5,6 +7,7 @@ from memrl_trl.adaptation import ProximalAscent, TrajectorySampler
 from memrl_trl.envs import GridNavigationEnv
 from memrl_trl.meta import MEMRL
 from memrl_trl.modules import make_policy, stack_params
+from memrl_trl.objectives import MoreauProximalLoss
 
 
 def _algo(**kw):
@@ -38,10 +41,11 @@ def test_w_is_the_policys_own_parameters():
 
 
 class _Spy:
-    """A sampler that records the parameters each batch was drawn with."""
+    """A sampler that records, for every batch it hands out, the parameters, the global RNG state before the draw,
+    and the batch itself."""
 
     def __init__(self, sampler):
-        self.sampler, self.params = sampler, []
+        self.sampler, self.params, self.rng_states, self.batches = sampler, [], [], []
 
     @property
     def num_tasks(self):
@@ -49,20 +53,46 @@ class _Spy:
 
     def sample(self, params=None):
         self.params.append(params.detach().clone())
-        return self.sampler.sample(params)
+        self.rng_states.append(torch.random.get_rng_state())
+        batch = self.sampler.sample(params)
+        self.batches.append(batch.clone())
+        return batch
 
 
 def test_every_inner_step_draws_fresh_trajectories_from_theta_k(paper_goals):
-    K = 4
-    algo, actor = _algo(K=K)
-    spy = _Spy(TrajectorySampler(GridNavigationEnv(3, 4, horizon=5, goals=paper_goals), actor))
+    """Algorithm 1, step 6: inner step k samples a new batch D^k ~ π(·; θ^k) and ascends F̃ on that batch."""
+    K, lam, beta = 4, 2.0, 0.05
+    algo, actor = _algo(K=K, lam=lam)
+    sampler = TrajectorySampler(GridNavigationEnv(3, 4, horizon=5, goals=paper_goals), actor)
+    spy = _Spy(sampler)
+    w = algo.w.data.clone()
     result = algo.adapt(spy)
-    assert len(spy.params) == K
-    assert (spy.params[0] == algo.w.data.expand(3)).all()             # θ^0 = w
-    for a, b in zip(spy.params[:-1], spy.params[1:]):                  # θ^k moves every step
-        assert not (a == b).all()
-    assert result.steps.tolist() == [K] * 3
-    assert not (result.theta == spy.params[-1]).all()                  # θ̃ = θ^K, one step past the last batch
+    assert len(spy.batches) == K and result.steps.tolist() == [K] * 3
+    assert (spy.params[0] == w.expand(3)).all()                                   # θ^0 = w
+    # fresh: the random stream moved on between draws, and no two batches share their actions
+    assert all(not torch.equal(a, b) for a, b in itertools.combinations(spy.rng_states, 2))
+    assert all(not torch.equal(a["action"], b["action"]) for a, b in itertools.combinations(spy.batches, 2))
+    # D^k is π(·; θ^k)'s batch: replaying θ^k from the recorded random state gives it back
+    for params, state, batch in zip(spy.params, spy.rng_states, spy.batches):
+        torch.random.set_rng_state(state)
+        assert torch.equal(sampler.sample(params)["action"], batch["action"])
+    # and step k ascends F̃ on D^k: θ^{k+1} = θ^k - β ∇(-F̃)(θ^k; D^k); on D^0 instead, θ^{k+1} would differ
+    loss = MoreauProximalLoss(actor, lam=lam, gamma=0.99)
+    following = [*spy.params[1:], result.theta]
+    for k, (theta_k, theta_next) in enumerate(zip(spy.params, following)):
+        for p, q in zip(theta_next.values(True, True), _inner_step(loss, theta_k, spy.batches[k], w, beta)):
+            torch.testing.assert_close(p, q)
+        if k > 0:
+            stale = _inner_step(loss, theta_k, spy.batches[0], w, beta)
+            assert any(not torch.allclose(p, q) for p, q in zip(theta_next.values(True, True), stale))
+
+
+def _inner_step(loss, theta, batch, w, beta):
+    """θ - β∇(-F̃)(θ; batch): one plain inner step on the given batch."""
+    t = theta.clone().requires_grad_(True)
+    out = loss(batch, params=t, anchor=w)
+    grads = torch.autograd.grad(out["loss_objective"] + out["loss_proximal"], list(t.values(True, True)))
+    return [p.detach() - beta * g for p, g in zip(t.values(True, True), grads)]
 
 
 def test_step_moves_w_toward_the_adapted_parameters(paper_goals):

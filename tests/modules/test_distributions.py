@@ -39,13 +39,36 @@ def test_sample_frequencies_match_the_probabilities():
     assert not (draws[:, 2] == 1).any()
 
 
-def test_a_wrong_sampler_fails_the_frequency_check():
-    """The χ² check above can fail: an inverse CDF that forgot the cumulative sum is caught."""
+PROBS = [0.1, 0.2, 0.3, 0.25, 0.15]
+CDF = [0.1, 0.3, 0.6, 0.85, 1.0]                     # F_k = Σ_{j≤k} π_j, by hand
+
+
+@pytest.mark.parametrize("make", [
+    lambda: InverseCDFCategorical(logits=torch.tensor(PROBS).log() + 3.0),    # unnormalised logits
+    lambda: InverseCDFCategorical(probs=torch.tensor(PROBS)),
+], ids=["logits", "probs"])
+def test_each_draw_is_the_inverse_cdf_of_its_uniform(make):
+    """Draw n is min{k : u_n < F_k} for the n-th uniform of the one ``torch.rand`` call a sample makes."""
+    n = 2000
     torch.manual_seed(0)
-    probs = torch.tensor([0.1, 0.2, 0.3, 0.25, 0.15])
-    u = torch.rand(40_000, 1)
-    wrong = (probs < u).sum(-1).clamp_max(4)
-    assert _chi2_pvalue(torch.bincount(wrong, minlength=5).double(), probs.double()) < 1e-6
+    u = torch.rand(n, 1).squeeze(-1).tolist()
+    torch.manual_seed(0)
+    draws = make().sample((n,)).tolist()
+    expected = [next(k for k, F in enumerate(CDF) if x < F) for x in u]
+    # away from the F_k (float rounding of F decides those), every draw is the hand-computed one
+    clear = [i for i, x in enumerate(u) if min(abs(x - F) for F in CDF) > 1e-6]
+    assert len(clear) > 0.99 * n
+    assert [draws[i] for i in clear] == [expected[i] for i in clear]
+    assert sorted(set(draws)) == [0, 1, 2, 3, 4]
+
+
+def test_the_frequency_check_rejects_draws_of_another_distribution():
+    """The χ² check has power: the sampler's draws from π do not pass as draws from π shifted by one action."""
+    torch.manual_seed(0)
+    draws = InverseCDFCategorical(probs=torch.tensor(PROBS)).sample((40_000,))
+    counts = torch.bincount(draws, minlength=5).double()
+    assert _chi2_pvalue(counts, torch.tensor(PROBS).double()) > 1e-3
+    assert _chi2_pvalue(counts, torch.tensor(PROBS).roll(1).double()) < 1e-6
 
 
 def test_same_distribution_as_torch_categorical():
