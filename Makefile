@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	# torch first and pinned: this takes the CPU build, where a bare `torch` requirement could pull
 	# a multi-GB CUDA build as a side effect of installing the project.
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e ".[dev,metaworld]"
+	$(PY) -m pip install --quiet -e ".[dev,metaworld,loggers,launchers]"
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -29,7 +29,7 @@ test-fast: $(STAMP)
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
 lint: $(STAMP)
-	$(PY) -m ruff check memrl_trl tests benchmarks experiments train.py
+	$(PY) -m ruff check memrl_trl tests benchmarks experiments examples train.py setup.py
 
 clean:
 	rm -rf outputs multirun .pytest_cache

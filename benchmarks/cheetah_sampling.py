@@ -240,8 +240,8 @@ def time_meta_iteration(extra: list[str], repeats: int) -> dict:
     cfg = _compose(overrides)
     parts = build(cfg)
     torch.set_num_threads(1)                          # build() applies cfg.num_threads; keep the benchmark's
-    algo, sampler, env = parts["algo"], parts["train_sampler"], parts["train_env"]
-    sampler.set_tasks(parts["tasks"].sample(algo.meta_batch_size, generator=parts["task_rng"]))
+    algo, sampler, env = parts.algo, parts.train_sampler, parts.train_env
+    sampler.set_tasks(parts.tasks.sample(algo.meta_batch_size, generator=parts.task_rng))
     timer = SimTimer(env._vec, env)
     calls = [0]
     sample = sampler.sample
@@ -264,8 +264,7 @@ def time_meta_iteration(extra: list[str], repeats: int) -> dict:
         sim.append(timer.seconds)
         batches.append(calls[0])
         finite &= all(bool(torch.isfinite(p).all()) for p in algo.w.values(True, True))
-    for s in (parts["train_sampler"], parts["eval_sampler"]):
-        s.close()
+    parts.close()
     B, (_, D), H = algo.meta_batch_size, env.batch_size, env.horizon
     per_batch = B * D * H
     med = statistics.median(wall)

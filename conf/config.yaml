@@ -45,3 +45,5 @@ hydra:
     subdir: ${hydra.job.num}   # each run dir holds its .hydra/overrides.yaml
   job:
     chdir: false
+    name: train              # the log is <run dir>/train.log whichever way the run starts (train.py,
+                             # memrl-train, python -m memrl_trl)

@@ -53,7 +53,7 @@ def batches_per_iteration(overrides: list[str]) -> int:
 
     cfg = compose([*overrides, "logger=none", "progress=false"])
     parts = build(cfg)
-    sampler = parts["train_sampler"]
+    sampler = parts.train_sampler
     calls = 0
     original = sampler.sample
 
@@ -64,11 +64,10 @@ def batches_per_iteration(overrides: list[str]) -> int:
 
     sampler.sample = counting
     try:
-        sampler.set_tasks(parts["tasks"].sample(cfg.algo.meta_batch_size, generator=parts["task_rng"]))
-        parts["algo"].step(sampler)
+        sampler.set_tasks(parts.tasks.sample(cfg.algo.meta_batch_size, generator=parts.task_rng))
+        parts.algo.step(sampler)
     finally:
-        sampler.close()
-        parts["eval_sampler"].close()
+        parts.close()
     return calls
 
 

@@ -36,9 +36,8 @@ def main(argv: list[str]) -> dict:
     torch.set_num_threads(1)
     cfg, state = load_run(argv[0], ["tasks.num_eval_tasks=null"])
     parts = build(cfg)
-    parts["train_sampler"].close()
-    parts["eval_sampler"].close()
-    algo, policy, goals = parts["algo"], parts["policy"], parts["tasks"].eval_tasks()["goal"]
+    parts.close()
+    algo, policy, goals = parts.algo, parts.policy, parts.tasks.eval_tasks()["goal"]
     env = instantiate(cfg.env)(num_tasks=len(goals), goals=goals, seed=int(cfg.seed) + 2)
     tab = TabularGrid.from_env(env, gamma=cfg.gamma)
     j_star = tab.optimal_return(goals)

@@ -76,8 +76,8 @@ def run_one(T: int, nu: float, lam: float, smoothness: float, seed: int, probes:
 
     cfg = compose(overrides(T, nu, lam, smoothness, seed, eta))
     parts = build(cfg)
-    algo, oracle, probe = parts["algo"], parts["train_sampler"], parts["eval_sampler"]
-    probe.set_tasks(parts["eval_tasks"])
+    algo, oracle, probe = parts.algo, parts.train_sampler, parts.eval_sampler
+    probe.set_tasks(parts.eval_tasks)
     at = sorted({round(j * T / probes) for j in range(probes)}) if T > probes else list(range(T))
     probe_t = set(at)
     curvature_at = {at[-1 - j * len(at) // (2 * curvature_points)] for j in range(curvature_points)}
@@ -91,7 +91,7 @@ def run_one(T: int, nu: float, lam: float, smoothness: float, seed: int, probes:
             if t in curvature_at:
                 curvature.append(float(max_curvature(probe, algo.w).max()))
                 curvature.append(float(max_curvature(probe, env.theta).max()))
-        oracle.set_tasks(parts["tasks"].sample(cfg.algo.meta_batch_size, parts["task_rng"]))
+        oracle.set_tasks(parts.tasks.sample(cfg.algo.meta_batch_size, parts.task_rng))
         inner_steps.append(float(algo.step(oracle).adaptation.steps.float().mean()))
     final = moreau_envelope(probe, algo.w, lam, smoothness, tol=EXACT_TOL)
     return {"T": T, "nu": nu, "seed": seed, "eta": eta, "alpha": step_size(T, eta), "probe_t": at,
@@ -211,8 +211,8 @@ def main(argv=None) -> dict:
     from memrl_trl.trainer import build
 
     parts = build(compose(overrides(args.T[0], 0.0, args.lam, args.smoothness, args.seeds[0], args.eta)))
-    tabular = parts["eval_env"].exact_model(parts["evaluator"].gamma)
-    j_star = float(tabular.optimal_return(parts["eval_tasks"]["goal"]).mean())
+    tabular = parts.eval_env.exact_model(parts.evaluator.gamma)
+    j_star = float(tabular.optimal_return(parts.eval_tasks["goal"]).mean())
     bound = 2 * (j_star - runs[0]["V"][0])
     RESULTS.mkdir(parents=True, exist_ok=True)
     plot(series, RESULTS / f"{name}.png", args.lam, bound)

@@ -42,8 +42,9 @@ from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.checkpoint import load_checkpoint
+from memrl_trl.cli import CONFIG_DIR as CONF_DIR  # the packaged configs in a wheel install
 from memrl_trl.envs.family import as_tasks, flat_task_fields
-from memrl_trl.evaluation import adaptation_iterates, curve_points
+from memrl_trl.evaluators import adaptation_iterates, curve_points, upgrade_evaluator_target
 from memrl_trl.rundir import write_json
 from memrl_trl.stats import mean_ci95
 from memrl_trl.validation import NonFiniteError
@@ -52,7 +53,6 @@ __all__ = ["adaptation_curve", "evaluate_run", "load_run", "load_w", "main", "pa
 
 log = logging.getLogger(__name__)
 
-CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 _ABSENT = object()
 EVAL_DEFAULTS = {"max_steps": None, "repeats": 3, "goals": "eval", "init": "run", "seed": None, "out": None,
                  "name": "adaptation_curve", "evaluator": None, "episodes": None}
@@ -161,7 +161,7 @@ def load_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> tuple[Dic
     state = load_checkpoint(ckpt)
     if "config" not in state or "algo" not in state or "w" not in state["algo"]:
         raise ValueError(f"{ckpt} does not hold a run's 'config' and 'algo' state with 'w'.")
-    cfg = _upgrade_config(OmegaConf.create(state["config"]))
+    cfg = _upgrade_config(OmegaConf.create(upgrade_evaluator_target(state["config"])))
     cfg = _apply_overrides(cfg, list(overrides))
     return cfg, state
 
@@ -228,9 +228,8 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
         cfg.evaluator = OmegaConf.load(CONF_DIR / "evaluator" / "exact.yaml")
     seed = int(cfg.seed if opts["seed"] is None else opts["seed"])
     parts = build(cfg)
-    algo, policy, tasks = parts["algo"], parts["policy"], parts["tasks"]
-    parts["train_sampler"].close()
-    parts["eval_sampler"].close()
+    parts.close()           # the run's samplers: the curves use a sampler of their own, on the chosen goals
+    algo, policy, tasks = parts.algo, parts.policy, parts.tasks
     K = int(algo.inner.steps)
     max_steps = 2 * K if opts["max_steps"] is None else opts["max_steps"]
     if max_steps < 1:

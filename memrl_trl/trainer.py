@@ -35,7 +35,10 @@ import math
 import os
 import socket
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from hydra.errors import InstantiationException
@@ -47,7 +50,9 @@ from tqdm.auto import tqdm
 from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from memrl_trl.envs.family import env_facts, flat_task_fields, random_generators, task_index
+from memrl_trl.evaluators import upgrade_evaluator_target
 from memrl_trl.interrupts import RunInterrupted, Signals, SignalStop
+from memrl_trl.loggers import build_logger, close_logger, log_hparams
 from memrl_trl.objectives.policy_gradient import sampled_return
 from memrl_trl.plotting import plot_inner_step_curves, plot_learning_curve
 from memrl_trl.rundir import (
@@ -61,7 +66,14 @@ from memrl_trl.rundir import (
 )
 from memrl_trl.validation import NonFiniteError, all_finite, check_run_config, describe_nonfinite
 
-__all__ = ["train", "build", "build_policy", "RunInterrupted", "MAX_CONSECUTIVE_SKIPS"]
+if TYPE_CHECKING:
+    from torchrl.envs import EnvBase
+
+    from memrl_trl.adaptation.source import ObjectiveSource
+    from memrl_trl.envs.tasks import TaskSampler
+    from memrl_trl.meta.base import MetaAlgorithm
+
+__all__ = ["train", "build", "build_policy", "RunComponents", "RunInterrupted", "MAX_CONSECUTIVE_SKIPS"]
 
 log = logging.getLogger(__name__)
 
@@ -172,11 +184,49 @@ def build_policy(cfg: DictConfig, env, seed: int):
     return policy.to(device)
 
 
-def build(cfg: DictConfig) -> dict:
+@dataclass(frozen=True)
+class RunComponents:
+    """Every component of a run, as :func:`build` makes them from a config.
+
+    Attributes:
+        tasks: the task sampler (``cfg.tasks``): training meta-batches and the evaluation tasks.
+        eval_tasks: the evaluation tasks ``[N]`` (``tasks.eval_tasks()``), already set in ``eval_env``.
+        train_env: the training env, ``[B, D]`` (B = ``algo.meta_batch_size``).
+        eval_env: the evaluation env, ``[N, D]``.
+        policy: the policy; its parameters are the meta-parameters w.
+        algo: the meta-algorithm (``cfg.algo``) with its inner solver (``cfg.inner``).
+        evaluator: the evaluator (``cfg.evaluator``) of ``eval_env``.
+        train_sampler: the objective source of the training tasks: a trajectory sampler, or with
+            ``exact=true`` an exact oracle wrapping one (:mod:`memrl_trl.adaptation.source`).
+        eval_sampler: the same for the evaluation tasks.
+        task_rng: the generator of the training meta-batches (seeded from ``cfg.seed``).
+
+    The fields cannot be reassigned; the components themselves are live objects. :meth:`close` closes both
+    samplers (a Collector's workers), which every user of :func:`build` must do when done.
+    """
+
+    tasks: TaskSampler
+    eval_tasks: TensorDictBase
+    train_env: EnvBase
+    eval_env: EnvBase
+    policy: torch.nn.Module
+    algo: MetaAlgorithm
+    evaluator: Callable[..., dict]
+    train_sampler: ObjectiveSource
+    eval_sampler: ObjectiveSource
+    task_rng: torch.Generator
+
+    def close(self) -> None:
+        """Close the training and the evaluation sampler (or oracle)."""
+        self.train_sampler.close()
+        self.eval_sampler.close()
+
+
+def build(cfg: DictConfig) -> RunComponents:
     """Instantiate every component of a run from ``cfg`` (raises on bad input before anything runs).
 
-    Returns a dict with ``tasks`` (the task sampler), ``eval_tasks``, ``train_env``, ``eval_env``, ``policy``,
-    ``algo``, ``evaluator``, ``train_sampler``, ``eval_sampler`` and ``task_rng``.
+    Returns a :class:`RunComponents` (``tasks``, ``eval_tasks``, ``train_env``, ``eval_env``, ``policy``,
+    ``algo``, ``evaluator``, ``train_sampler``, ``eval_sampler`` and ``task_rng``); call its ``close()`` when done.
     """
     check_run_config(cfg)
     if cfg.get("num_threads"):
@@ -212,18 +262,18 @@ def build(cfg: DictConfig) -> dict:
         train_sampler = train_env.exact_model(cfg.gamma).oracle(policy, train_sampler)
         eval_sampler = eval_env.exact_model(cfg.gamma).oracle(policy, eval_sampler)
     evaluator = _instantiate(cfg.evaluator)(env=eval_env, policy=policy, gamma=cfg.gamma, seed=cfg.seed)
-    return {
-        "tasks": tasks,
-        "eval_tasks": eval_tasks,
-        "train_env": train_env,
-        "eval_env": eval_env,
-        "policy": policy,
-        "algo": algo,
-        "evaluator": evaluator,
-        "train_sampler": train_sampler,
-        "eval_sampler": eval_sampler,
-        "task_rng": torch.Generator().manual_seed(cfg.seed),
-    }
+    return RunComponents(
+        tasks=tasks,
+        eval_tasks=eval_tasks,
+        train_env=train_env,
+        eval_env=eval_env,
+        policy=policy,
+        algo=algo,
+        evaluator=evaluator,
+        train_sampler=train_sampler,
+        eval_sampler=eval_sampler,
+        task_rng=torch.Generator().manual_seed(cfg.seed),
+    )
 
 
 def _key(key) -> str:
@@ -259,7 +309,7 @@ class _Run:
     def __init__(self, cfg: DictConfig, out: Path):
         self.cfg, self.out = cfg, out
         self.parts = build(cfg)
-        self.algo = self.parts["algo"]
+        self.algo = self.parts.algo
         self.iteration = 0
         self.history: list[dict] = []
         self.ckpt_path = out / "checkpoints" / "last.pt"
@@ -283,9 +333,9 @@ class _Run:
                 "torch": torch.get_rng_state(),
                 # on a GPU the policy samples from the CUDA generator: keep it too, for an exact resume
                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_initialized() else None,
-                "tasks": p["task_rng"].get_state(),
-                "train_env": [g.get_state() for g in random_generators(p["train_env"])],
-                "eval_env": [g.get_state() for g in random_generators(p["eval_env"])],
+                "tasks": p.task_rng.get_state(),
+                "train_env": [g.get_state() for g in random_generators(p.train_env)],
+                "eval_env": [g.get_state() for g in random_generators(p.eval_env)],
             },
             "history": list(self.history),
             "config": OmegaConf.to_container(self.cfg, resolve=True),
@@ -312,18 +362,19 @@ class _Run:
         """Continue from ``state``; returns the config changes since it was written (``config_changes``)."""
         p = self.parts
         now = OmegaConf.to_container(self.cfg, resolve=True)
-        changes = config_changes(dict(state["config"]), now)
+        # a checkpoint from before the evaluators' module was renamed names the old path: not a change
+        changes = config_changes(upgrade_evaluator_target(dict(state["config"])), now)
         self._check_fits(state, changes)
         try:
             self.algo.load_state_dict(state["algo"])
             torch.set_rng_state(state["rng"]["torch"])
             if state["rng"].get("cuda") is not None and torch.cuda.is_available():
                 torch.cuda.set_rng_state_all(state["rng"]["cuda"])
-            p["task_rng"].set_state(state["rng"]["tasks"])
+            p.task_rng.set_state(state["rng"]["tasks"])
             for name in ("train_env", "eval_env"):
                 saved = state["rng"][name]
                 saved = [saved] if isinstance(saved, torch.Tensor) else saved     # checkpoints of one env generator
-                for g, s in zip(random_generators(p[name]), saved):
+                for g, s in zip(random_generators(getattr(p, name)), saved):
                     g.set_state(s)
         except (RuntimeError, ValueError, KeyError, TypeError, IndexError) as err:
             raise CheckpointError(
@@ -369,8 +420,8 @@ class _Run:
 
     def evaluate(self) -> dict:
         p = self.parts
-        ev = p["evaluator"]
-        entry = ev(self.algo, p["eval_sampler"], p["eval_tasks"], iteration=self.iteration)
+        ev = p.evaluator
+        entry = ev(self.algo, p.eval_sampler, p.eval_tasks, iteration=self.iteration)
         values = [entry["mean"].get(ev.headline)] + list(entry.get(ev.headline, []))
         bad = [v for v in values if isinstance(v, float) and not math.isfinite(v)]
         if bad:
@@ -414,9 +465,9 @@ def _log_eval(logger, evaluator, entry: dict) -> None:
 
 def _summary(run: _Run, wall_time: float) -> dict:
     """The run's summary: per evaluation task its parameters and returns, and the means over tasks."""
-    ev = run.parts["evaluator"]
+    ev = run.parts.evaluator
     last, first = run.history[-1], run.history[0]
-    fields = list(flat_task_fields(run.parts["eval_tasks"]))      # the entry's task fields, named as it names them
+    fields = list(flat_task_fields(run.parts.eval_tasks))      # the entry's task fields, named as it names them
     keys = [k for k in ev.per_task_keys + tuple(k + "_ci95" for k in ev.per_task_keys) if k in last]
     n = len(last[ev.headline])
     tasks = [{key: last[key][i] for key in fields + keys} for i in range(n)]
@@ -478,8 +529,8 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
         _check_layout(state, ckpt_path)
     run = _Run(cfg, out)
     p, algo = run.parts, run.algo
-    evaluator = p["evaluator"]
-    snapshot, bar, phase = None, None, "evaluation"
+    evaluator = p.evaluator
+    snapshot, bar, phase, logger = None, None, "evaluation", None
     try:
         signals.check()
         if state is not None:
@@ -490,12 +541,11 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
             changes = None
             archive_outputs(out)
         run.begin_segment(changes)
-        logger = instantiate(cfg.logger)(log_dir=str(out)) if cfg.get("logger") else None
-        pool = p["tasks"].train_tasks          # a finite pool of training tasks (per-task logs), or None
+        logger = build_logger(cfg, out)
+        pool = p.tasks.train_tasks          # a finite pool of training tasks (per-task logs), or None
         per_task = pool is not None and len(pool) <= MAX_PER_TASK_LOGS
         if state is None:
-            if logger is not None:
-                logger.log_hparams(cfg)
+            log_hparams(logger, cfg)
             _log_eval(logger, evaluator, run.evaluate())
             run.save()
 
@@ -509,11 +559,11 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
             t, phase = run.iteration + 1, "step"
             t0 = time.perf_counter()
             try:
-                tasks = p["tasks"].sample(algo.meta_batch_size, generator=p["task_rng"])
-                p["train_sampler"].set_tasks(tasks)
-                step = algo.step(p["train_sampler"])
+                tasks = p.tasks.sample(algo.meta_batch_size, generator=p.task_rng)
+                p.train_sampler.set_tasks(tasks)
+                step = algo.step(p.train_sampler)
                 signals.check()
-                batch = p["train_sampler"].sample(step.adaptation.theta)
+                batch = p.train_sampler.sample(step.adaptation.theta)
                 post = sampled_return(batch, cfg.gamma)
                 run.check_step(step, post)
                 signals.check()
@@ -583,8 +633,8 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
     finally:
         if bar is not None:
             bar.close()
-        p["train_sampler"].close()
-        p["eval_sampler"].close()
+        close_logger(logger)
+        p.close()
 
     state = run.state()
     wall_time = state["wall_time_s"]
@@ -593,7 +643,7 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
     figures.mkdir(exist_ok=True)
     plot_inner_step_curves(run.history[0], run.history[-1], figures / "adaptation.png")
     plot_learning_curve(run.history, evaluator.headline, figures / "learning_curve.png")
-    family_figures = getattr(p["eval_env"], "plot_run", None)
+    family_figures = getattr(p.eval_env, "plot_run", None)
     if callable(family_figures):
         family_figures(run.history, figures)
     summary = _summary(run, wall_time)

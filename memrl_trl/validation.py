@@ -22,6 +22,8 @@ from collections.abc import Mapping
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from memrl_trl.loggers import check_logger
+
 __all__ = ["ConfigError", "NonFiniteError", "ON_NONFINITE", "all_finite", "check_device", "check_run_config",
            "describe_nonfinite", "nonfinite_entries"]
 
@@ -91,7 +93,9 @@ def check_run_config(cfg: DictConfig) -> None:
 
     Raises:
         ConfigError: the first value out of range (a ``ValueError``).
+        ImportError: the configured logger's package is not installed (the message names the extra).
     """
+    check_logger(cfg)   # a logger whose package is missing: refused before anything is written
     for key in ("iterations", "eval_interval", "checkpoint_interval"):
         _integer(key, cfg.get(key), 1)
     _integer("seed", cfg.get("seed"), 0, MAX_SEED)

@@ -5,6 +5,8 @@ from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 
+from memrl_trl.adaptation.source import SampledSource
+
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
 
@@ -25,7 +27,7 @@ def compose_cfg(overrides=()):
         return compose(config_name="config", overrides=[PAPER, *overrides])
 
 
-class RecordingSampler:
+class RecordingSampler(SampledSource):
     """A sampler that keeps every batch it hands out and the parameters it drew it from, to replay them."""
 
     def __init__(self, sampler):

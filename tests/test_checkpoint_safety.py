@@ -259,6 +259,7 @@ def test_format_1_is_refused_with_the_fix_and_converted_on_request(good_run, tmp
            {k: v for k, v in want.items() if k not in ("algo", "rng")}
 
 
+@pytest.mark.slow
 def test_a_converted_run_resumes_exactly_as_the_original(good_run, tmp_path):
     _legacy_copy(good_run, tmp_path / "converted")
     convert_checkpoint(tmp_path / "converted", trust=True)

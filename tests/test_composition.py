@@ -1,16 +1,14 @@
 """Presets compose as Hydra users expect: the default run is the recommended preset, an explicit group choice on the
 command line takes that option's values, a preset changes only what it names, and a multirun over a group gives each
-job its option's values. The expected values are read from the option files themselves, not from the composed config."""
-
-import subprocess
-import sys
+job its option's values (tests/meta/test_algorithms_train.py sweeps the algo group through train.py -m). The expected
+values are read from the option files themselves, not from the composed config."""
 
 import pytest
 import yaml
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from tests.helpers import CONF, ROOT, TINY
+from tests.helpers import CONF
 
 
 def raw(*overrides):
@@ -95,22 +93,6 @@ def test_a_family_preset_keeps_its_per_algorithm_inner_only_for_its_own_inner_op
     assert raw("experiment=point_nav", "algo=maml").inner.steps == 1         # inner/peers.yaml
     adam = raw("experiment=point_nav", "algo=memrl", "inner=adam").inner
     assert (adam.steps, adam.beta) == (option("inner", "adam")["steps"], option("inner", "adam")["beta"])
-
-
-@pytest.mark.slow
-def test_a_multirun_over_the_inner_group_gives_each_job_its_options_values(tmp_path):
-    sweep = tmp_path / "sweep"
-    subprocess.run([sys.executable, "train.py", "-m", *TINY, "inner=sgd,adam", "iterations=1", "logger=none",
-                    f"hydra.sweep.dir={sweep}"], cwd=ROOT, check=True, capture_output=True, timeout=300)
-    jobs = {}
-    for cfg_file in sweep.glob("*/.hydra/config.yaml"):
-        cfg = yaml.safe_load(cfg_file.read_text())
-        jobs["adam" if cfg["inner"]["optimizer"] else "sgd"] = cfg["inner"]
-    assert set(jobs) == {"sgd", "adam"}
-    for name in ("adam", "sgd"):
-        assert jobs[name]["beta"] == option("inner", name)["beta"]
-    # TINY's inner.steps=2 is a value override: it applies to both jobs' options
-    assert jobs["adam"]["steps"] == jobs["sgd"]["steps"] == 2
 
 
 def test_plain_step_is_tuned_with_algorithm_1s_step_8_as_written():

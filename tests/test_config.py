@@ -9,7 +9,7 @@ GROUPS = {g.name: sorted(p.stem for p in g.glob("*.yaml")) for g in CONF.iterdir
 CASES = [(group, option) for group, options in sorted(GROUPS.items()) for option in options]
 
 
-def test_the_design_cards_groups_exist():
+def test_the_config_groups_exist():
     assert {"env", "tasks", "policy", "algo", "inner", "logger", "experiment"} <= set(GROUPS)
 
 
@@ -46,10 +46,9 @@ def test_every_config_composes_and_builds(group, option):
             assert callable(instantiate(cfg.logger))
         return
     parts = build(cfg)
-    assert parts["train_env"].batch_size[0] == cfg.algo.meta_batch_size
-    assert parts["eval_env"].batch_size[0] == len(parts["eval_tasks"])
-    parts["train_sampler"].close()
-    parts["eval_sampler"].close()
+    assert parts.train_env.batch_size[0] == cfg.algo.meta_batch_size
+    assert parts.eval_env.batch_size[0] == len(parts.eval_tasks)
+    parts.close()
 
 
 def test_experiment_paper_is_the_papers_literal_values():

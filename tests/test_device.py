@@ -16,10 +16,9 @@ cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA de
 
 def test_the_run_device_reaches_env_and_policy():
     parts = trainer.build(compose_cfg([*TINY, "device=cpu"]))
-    assert parts["train_env"].device == parts["eval_env"].device == torch.device("cpu")
-    assert {p.device for p in parts["policy"].parameters()} == {torch.device("cpu")}
-    parts["train_sampler"].close()
-    parts["eval_sampler"].close()
+    assert parts.train_env.device == parts.eval_env.device == torch.device("cpu")
+    assert {p.device for p in parts.policy.parameters()} == {torch.device("cpu")}
+    parts.close()
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message shown when there is no GPU")
@@ -28,6 +27,7 @@ def test_cuda_without_a_gpu_says_how_to_fix_it():
         trainer.build(compose_cfg([*TINY, "device=cuda"]))
 
 
+@pytest.mark.slow
 def test_the_run_does_not_depend_on_the_sampler_backend(tmp_path):
     """The direct backend draws the Collector's batches, so a whole run (training and evaluation) is the same."""
     summaries = [trainer.train(compose_cfg([*TINY, f"sampler_backend={b}", "env.start=uniform"]), tmp_path / b)

@@ -36,3 +36,16 @@ def test_docstring_examples_run(name):
     result = doctest.testmod(module, optionflags=doctest.NORMALIZE_WHITESPACE | doctest.ELLIPSIS, report=False)
     # the failing examples, with expected and actual output, are printed above (captured by pytest)
     assert result.failed == 0, f"{result.failed} of {result.attempted} docstring examples of {name} failed"
+
+
+@pytest.mark.slow
+def test_the_readmes_python_example_runs(tmp_path, monkeypatch):
+    """README.md's Python quickstart, run as written (in a scratch folder: it writes runs/api_example)."""
+    readme = (PACKAGE.parent / "README.md").read_text(encoding="utf-8")
+    blocks = readme.split("```python\n")[1:]
+    assert blocks, "README.md has no Python example"
+    monkeypatch.chdir(tmp_path)
+    for block in blocks:
+        exec(compile(block.split("```")[0], "README.md", "exec"), {})
+    summary = (tmp_path / "runs" / "api_example" / "summary.json")
+    assert summary.is_file()

@@ -42,10 +42,10 @@ def test_every_point_is_the_exact_return_after_k_steps_of_adapt(exact_run):
     run, _ = exact_run
     cfg = compose_cfg([*TINY, "exact=true", "logger=none"])
     parts = trainer.build(cfg)
-    algo, goals = parts["algo"], parts["eval_tasks"]["goal"]
-    tab = parts["eval_env"].exact_model(cfg.gamma)
+    algo, goals = parts.algo, parts.eval_tasks["goal"]
+    tab = parts.eval_env.exact_model(cfg.gamma)
     algo.load_state_dict(load_checkpoint(run / "checkpoints" / "last.pt")["algo"])
-    oracle = ExactOracle(TabularGrid.from_env(parts["eval_env"], cfg.gamma), algo.policy, num_tasks=len(goals))
+    oracle = ExactOracle(TabularGrid.from_env(parts.eval_env, cfg.gamma), algo.policy, num_tasks=len(goals))
     curve = adaptation_curve(algo, oracle, tab, goals, max_steps=3)
     j_star = tab.optimal_return(goals)
     for k in range(4):
@@ -72,6 +72,7 @@ def test_held_out_goals_random_init_and_solver_overrides(exact_run, tmp_path):
     assert (tmp_path / "ho.json").exists()
 
 
+@pytest.mark.slow
 def test_init_from_another_run_and_the_cli(exact_run, tmp_path):
     run, _ = exact_run
     a = evaluate_run(run, ["eval.max_steps=1", "eval.repeats=1", f"eval.out={tmp_path / 'a'}", f"eval.init={run}"])
@@ -107,3 +108,21 @@ def test_a_run_config_from_before_samplers_took_fields_is_upgraded():
                                       "size": 5}})
     new = _upgrade_config(old)
     assert dict(new.tasks) == {"_target_": "memrl_trl.envs.FixedTaskSampler", "goal": [[4, 4], [-4, 3]]}
+
+
+def test_a_run_saved_when_the_evaluators_lived_in_memrl_trl_evaluation_still_evaluates(exact_run, tmp_path):
+    import shutil
+
+    from memrl_trl.checkpoint import save_checkpoint
+
+    run, _ = exact_run
+    old = tmp_path / "old_run"
+    shutil.copytree(run / "checkpoints", old / "checkpoints")
+    state = load_checkpoint(old / "checkpoints" / "last.pt")
+    state["config"]["evaluator"]["_target_"] = "memrl_trl.evaluation.ExactEvaluator"     # the path it had then
+    save_checkpoint(state, old / "checkpoints" / "last.pt")
+    opts = ["eval.max_steps=2", "eval.repeats=1"]
+    then = evaluate_run(old, [*opts, f"eval.out={tmp_path / 'then'}"])
+    now = evaluate_run(run, [*opts, f"eval.out={tmp_path / 'now'}"])
+    assert then["evaluator"] == "exact"
+    assert then["normalized_return_per_goal"] == now["normalized_return_per_goal"]

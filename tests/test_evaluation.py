@@ -9,7 +9,7 @@ from tensordict import TensorDict
 
 from memrl_trl.adaptation import ProximalAscent, TrajectorySampler
 from memrl_trl.envs import GridNavigationEnv, PointNavigationEnv
-from memrl_trl.evaluation import ExactEvaluator, SampledEvaluator, _positions, episode_returns
+from memrl_trl.evaluators import ExactEvaluator, SampledEvaluator, _positions, episode_returns
 from memrl_trl.meta import MEMRL
 from memrl_trl.modules import make_gaussian_policy, make_policy
 from memrl_trl.stats import mean_ci95, t975

@@ -25,6 +25,7 @@ def _flat_w(run_dir: Path) -> list[float]:
     return torch.cat([v.reshape(-1) for _, v in sorted(w.items(True, True), key=lambda kv: str(kv[0]))]).tolist()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", sorted(GOLDEN))
 def test_grid_numbers_are_unchanged(tmp_path, case):
     gold = GOLDEN[case]
@@ -37,6 +38,7 @@ def test_grid_numbers_are_unchanged(tmp_path, case):
         assert {k: mine[k] for k in theirs} == theirs
 
 
+@pytest.mark.slow
 def test_more_evaluation_draws_leave_training_and_draw_zero_unchanged(tmp_path):
     gold = GOLDEN["memrl"]
     summary = trainer.train(compose_cfg([*gold["overrides"], "evaluator.repeats=3"]), tmp_path)

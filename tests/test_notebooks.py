@@ -6,6 +6,9 @@ from nbclient import NotebookClient
 
 from tests.helpers import ROOT
 
+#: runs whole trainings, scripts or notebooks: the `slow` tier (make test; make test-fast skips it)
+pytestmark = pytest.mark.slow
+
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
 

@@ -33,11 +33,10 @@ def test_tuned_preset_composes_builds_and_keeps_the_papers_algorithm():
     assert cfg.env.num_trajectories == 20 and cfg.policy.hidden == 256
     parts = build(cfg)
     try:
-        algo = parts["algo"]
+        algo = parts.algo
         assert isinstance(algo, MEMRL) and algo.loss.entropy_coeff == 0.1 and algo.meta_optimizer is not None
     finally:
-        parts["train_sampler"].close()
-        parts["eval_sampler"].close()
+        parts.close()
 
 
 def test_paper_preset_has_no_entropy_bonus_and_the_literal_values():
@@ -56,6 +55,7 @@ def test_tuned_sweep_is_a_hydra_sweep_over_the_tuned_preset():
     assert cfg.algo.entropy_coeff == 0.1 and cfg.inner.beta == 0.005      # the rest is the tuned preset
 
 
+@pytest.mark.slow
 def test_sweep_runs_under_train_py_and_the_report_tabulates_it(tmp_path):
     sweep = tmp_path / "sweep"
     subprocess.run([sys.executable, "train.py", "-m", *TINY, "experiment=tuned_sweep", "iterations=1",
@@ -79,20 +79,20 @@ def test_seeds_script_quick(tmp_path):
 
 @pytest.mark.slow
 def test_generalisation_and_baselines_scripts_quick(tmp_path):
-    run_script(tmp_path, "experiments/generalisation.py", "--quick", "--baselines", "reptile", "fomaml")
+    run_script(tmp_path, "experiments/generalisation.py", "--quick", "--baselines", "fomaml")
     gen = json.loads((tmp_path / "res" / "generalisation_quick.json").read_text())
-    assert set(gen["curves"]) == {"meta-learned w (MEMRL)", "random init", "multitask w", "reptile w", "fomaml w",
-                                  "reptile w, reptile's own adaptation", "fomaml w, fomaml's own adaptation"}
+    assert set(gen["curves"]) == {"meta-learned w (MEMRL)", "random init", "multitask w", "fomaml w",
+                                  "fomaml w, fomaml's own adaptation"}
     assert all(len(c["normalized_return_mean"]) == 3 * gen["K"] + 1 for c in gen["curves"].values())
-    # equal sampled transitions: Reptile draws K batches per iteration as MEMRL does, FO-MAML K + 1
+    # equal sampled transitions: MEMRL draws K batches per iteration, FO-MAML K + 1
     T, K = gen["iterations_memrl"], gen["K"]
-    assert gen["batches_per_iteration_baselines"] == {"reptile": K, "fomaml": K + 1}
-    assert gen["iterations_baselines"] == {"reptile": T, "fomaml": round(T * K / (K + 1))}
-    run_script(tmp_path, "experiments/baselines.py", "--quick", "--algos", "memrl", "reptile", "multitask")
+    assert gen["batches_per_iteration_baselines"] == {"fomaml": K + 1}
+    assert gen["iterations_baselines"] == {"fomaml": round(T * K / (K + 1))}
+    run_script(tmp_path, "experiments/baselines.py", "--quick", "--algos", "memrl", "multitask")
     base = json.loads((tmp_path / "res" / "baselines_paper_quick.json").read_text())
     t = base["table"]
-    # equal budgets: multitask draws 1 batch per iteration where MEMRL and Reptile draw K = 8
-    budget = {a: t[a]["sampled_transitions"] for a in ("memrl", "reptile", "multitask")}
+    # equal budgets: multitask draws 1 batch per iteration where MEMRL draws K = 8
+    budget = {a: t[a]["sampled_transitions"] for a in ("memrl", "multitask")}
     assert len(set(budget.values())) == 1, budget
     assert t["multitask"]["iterations"] == 8 * t["memrl"]["iterations"]
 

@@ -149,10 +149,12 @@ def _interrupt_and_resume(tmp_path: Path, sig: int, seed: int) -> tuple[Path, in
 
 @pytest.mark.parametrize("sig, seed", [(signal.SIGINT, 0), (signal.SIGINT, 1), (signal.SIGTERM, 2)],
                          ids=["sigint-a", "sigint-b", "sigterm"])
+@pytest.mark.slow
 def test_a_signal_at_a_random_moment_saves_the_last_complete_iteration_and_resume_is_exact(tmp_path, sig, seed):
     _interrupt_and_resume(tmp_path, sig, seed)
 
 
+@pytest.mark.slow
 def test_sigkill_at_a_random_moment_resumes_exactly_and_leaves_no_temp_file(tmp_path):
     _interrupt_and_resume(tmp_path, signal.SIGKILL, 3)
 
@@ -182,6 +184,7 @@ def signal_in_forward(monkeypatch):
 
 @pytest.mark.parametrize("exact, count", [(False, 1), (True, 1), (False, 2)],
                          ids=["sampling-to_module", "exact-to_module", "second-signal-stops-at-once"])
+@pytest.mark.slow
 def test_sigint_inside_a_functional_parameter_block_saves(tmp_path, signal_in_forward, exact, count):
     signal_in_forward(n=120, count=count)
     before = signal.getsignal(signal.SIGINT)
@@ -199,6 +202,7 @@ def test_sigint_inside_a_functional_parameter_block_saves(tmp_path, signal_in_fo
 # 2. run directories
 
 
+@pytest.mark.slow
 def test_a_second_run_in_the_same_dir_is_refused_at_once_naming_the_holder(tmp_path):
     run = tmp_path / "run"
     first = _spawn([*SIGNAL_BASE, "iterations=100000", f"hydra.run.dir={run}"], tmp_path / "first.log")
@@ -229,6 +233,7 @@ def _copy(good_run, dest: Path) -> Path:
     return dest
 
 
+@pytest.mark.slow
 def test_resume_false_archives_the_old_run_and_starts_clean(good_run, tmp_path, caplog):
     run = _copy(good_run, tmp_path / "run")
     old = _ckpt(run).read_bytes()
@@ -241,6 +246,7 @@ def test_resume_false_archives_the_old_run_and_starts_clean(good_run, tmp_path, 
     assert load_checkpoint(_ckpt(run))["config"]["seed"] == 1
 
 
+@pytest.mark.slow
 def test_a_fresh_start_over_leftover_metrics_logs_each_step_once(tmp_path):
     """A run killed before its first checkpoint left metrics behind; the next start must not append to them."""
     leftovers = tmp_path / "metrics" / "scalars" / "train"
@@ -251,6 +257,7 @@ def test_a_fresh_start_over_leftover_metrics_logs_each_step_once(tmp_path):
     assert (tmp_path / "previous").is_dir()
 
 
+@pytest.mark.slow
 def test_resumed_wall_time_is_the_total_and_the_config_history_records_every_segment(tmp_path, monkeypatch):
     step = MEMRL.step
     calls = {"n": 0}
@@ -278,6 +285,7 @@ def test_resumed_wall_time_is_the_total_and_the_config_history_records_every_seg
     assert load_checkpoint(_ckpt(tmp_path))["config_history"] == history
 
 
+@pytest.mark.slow
 def test_stale_temp_files_are_removed_and_files_have_ordinary_permissions(good_run, tmp_path):
     run = _copy(good_run, tmp_path / "run")
     stale = [run / "checkpoints" / "last.ptx1y2.tmp", run / ".summary.json.abc.tmp",
@@ -415,6 +423,7 @@ def test_nan_in_w_never_overwrites_the_last_good_checkpoint(tmp_path, monkeypatc
     assert _steps(tmp_path) == [1, 2]
 
 
+@pytest.mark.slow
 def test_on_nonfinite_skip_drops_the_iteration_and_goes_on(tmp_path, monkeypatch):
     _nan_at(monkeypatch, 2)
     summary = trainer.train(compose_cfg([*TINY, "on_nonfinite=skip"]), tmp_path)
@@ -527,10 +536,10 @@ def test_mamls_own_inner_loop_does_not_read_a_nan_gradient_norm_as_converged():
     from memrl_trl.adaptation.sampling import TrajectorySampler
 
     parts = trainer.build(compose_cfg([*TINY, "algo=maml", "inner.nu=0.5"]))
-    algo = parts["algo"]
+    algo = parts.algo
     with torch.no_grad():
         next(iter(algo.w.values(True, True))).view(-1)[0] = float("nan")
-    sampler = TrajectorySampler(parts["train_env"], parts["policy"])    # the trainer's sampler would refuse first
-    sampler.set_tasks(parts["tasks"].sample(algo.meta_batch_size, generator=parts["task_rng"]))
+    sampler = TrajectorySampler(parts.train_env, parts.policy)    # the trainer's sampler would refuse first
+    sampler.set_tasks(parts.tasks.sample(algo.meta_batch_size, generator=parts.task_rng))
     with pytest.raises(NonFiniteError, match=r"inner gradient norm ‖∇F̃_i\(θ\^0\)‖ is not finite"):
         algo.step(sampler)

@@ -26,6 +26,7 @@ def _check_summary(summary, iterations, cfg):
         assert task["normalized_adapted_return"] == pytest.approx(task["adapted_return"] / j_star, rel=1e-5)
 
 
+@pytest.mark.slow
 def test_train_py_writes_the_run_contract(tmp_path):
     run = tmp_path / "run"
     subprocess.run([sys.executable, "train.py", *TINY, f"hydra.run.dir={run}"], cwd=ROOT, check=True,
@@ -48,6 +49,7 @@ def test_train_py_writes_the_run_contract(tmp_path):
     ["--config-dir", "examples/conf", "experiment=none", "env=velocity", "tasks=velocity", "policy=plain_gaussian",
      "evaluator=sampled"],
 ], ids=["point_nav", "user_env_and_plain_module_actor"])
+@pytest.mark.slow
 def test_train_py_runs_other_families_with_config_only(tmp_path, command):
     """The documented commands (README, docs/task_families.md), shrunk: summary, figures and checkpoint."""
     run = tmp_path / "run"
@@ -65,6 +67,7 @@ def test_train_py_runs_other_families_with_config_only(tmp_path, command):
     assert [int(r.split(",")[0]) for r in evals] == [0, 2]
 
 
+@pytest.mark.slow
 def test_multirun_sweeps_a_value(tmp_path):
     subprocess.run([sys.executable, "train.py", "-m", *TINY, "iterations=1", "algo.lam=0.5,1",
                     f"hydra.sweep.dir={tmp_path}"], cwd=ROOT, check=True, capture_output=True, timeout=300)
@@ -78,6 +81,7 @@ def _summary_without_time(summary):
     return {k: v for k, v in summary.items() if k != "wall_time_s"}
 
 
+@pytest.mark.slow
 def test_same_seed_same_run_and_other_seed_differs(tmp_path):
     a = trainer.train(compose_cfg(TINY), tmp_path / "a")
     b = trainer.train(compose_cfg(TINY), tmp_path / "b")
@@ -108,6 +112,7 @@ RESUME_FAMILIES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("family", sorted(RESUME_FAMILIES))
 def test_resume_after_interrupt_equals_uninterrupted(tmp_path, monkeypatch, family):
     overrides = RESUME_FAMILIES[family]
@@ -161,3 +166,46 @@ def test_memrl_learns_a_single_task(tmp_path):
     # mean over the evaluator's 3 adaptation draws (0.63, 0.23 and 0.82 here: one draw alone misleads)
     assert summary["normalized_adapted_return_mean"] > 0.45, summary
     torch.testing.assert_close(torch.tensor(summary["tasks"][0]["goal"]), torch.tensor([3, 3]))
+
+
+def test_build_returns_the_runs_components_and_close_closes_both_samplers():
+    import dataclasses
+
+    parts = trainer.build(compose_cfg([*TINY, "logger=none"]))
+    try:
+        assert [f.name for f in dataclasses.fields(parts)] == [
+            "tasks", "eval_tasks", "train_env", "eval_env", "policy", "algo", "evaluator", "train_sampler",
+            "eval_sampler", "task_rng"]
+        assert parts.algo.policy is parts.policy and parts.eval_env.batch_size[0] == len(parts.eval_tasks) == 3
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            parts.algo = None
+    finally:
+        parts.close()
+    closed = []
+
+    class Closing:
+        def __init__(self, name):
+            self.name = name
+
+        def close(self):
+            closed.append(self.name)
+
+    dataclasses.replace(parts, train_sampler=Closing("train"), eval_sampler=Closing("eval")).close()
+    assert closed == ["train", "eval"]
+
+
+@pytest.mark.slow
+def test_resuming_a_checkpoint_that_names_the_evaluators_old_module_changes_nothing_but_iterations(tmp_path):
+    from memrl_trl.checkpoint import save_checkpoint
+
+    overrides = [*TINY, "logger=none", "iterations=2"]
+    trainer.train(compose_cfg(overrides), tmp_path)
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    state = load_checkpoint(ckpt)
+    assert state["config"]["evaluator"]["_target_"] == "memrl_trl.evaluators.ExactEvaluator"
+    state["config"]["evaluator"]["_target_"] = "memrl_trl.evaluation.ExactEvaluator"   # as runs wrote it before
+    save_checkpoint(state, ckpt)
+    summary = trainer.train(compose_cfg([*overrides, "iterations=3"]), tmp_path)
+    assert summary["iterations"] == 3
+    segments = json.loads((tmp_path / "config_history.json").read_text())
+    assert segments[-1]["changed"] == {"iterations": {"from": 2, "to": 3}}

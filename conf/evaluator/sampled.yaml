@@ -1,6 +1,6 @@
 # Sampled evaluation (any family): discounted and undiscounted returns of fresh episodes of w and of θ̃_i, with
 # Student-t 95% confidence intervals. env, policy, gamma and seed come from the run.
-_target_: memrl_trl.evaluation.SampledEvaluator
+_target_: memrl_trl.evaluators.SampledEvaluator
 _partial_: true
 repeats: 3             # R independent adaptation draws per task; the CIs are over their means
 episodes: null         # fresh episodes per task and scored point; null: the env's num_trajectories D

@@ -1,6 +1,7 @@
-"""Inner solvers (Algorithm 1, step 6) and the trajectory sampler they draw from."""
+"""Inner solvers (Algorithm 1, step 6), the trajectory sampler they draw from, and the objective-source protocol."""
 
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
 from memrl_trl.adaptation.sampling import TrajectorySampler
+from memrl_trl.adaptation.source import Objective, ObjectiveSource, SampledSource
 
-__all__ = ["AdaptationResult", "ProximalAscent", "TrajectorySampler"]
+__all__ = ["AdaptationResult", "Objective", "ObjectiveSource", "ProximalAscent", "SampledSource", "TrajectorySampler"]

@@ -25,7 +25,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.validation import NonFiniteError
 
-__all__ = ["AdaptationResult", "ProximalAscent"]
+__all__ = ["AdaptationResult", "ProximalAscent", "per_task_norm"]
 
 
 @dataclass
@@ -50,10 +50,12 @@ def _per_leaf(mask: torch.Tensor, p: torch.Tensor, batch_dims: int) -> torch.Ten
     return mask.view(*mask.shape, *[1] * (p.dim() - batch_dims))
 
 
-def _per_task_norm(grads: list[torch.Tensor], batch_dims: int) -> torch.Tensor:
+def per_task_norm(tensors, batch_dims: int) -> torch.Tensor:
+    """Per-task Euclidean norm over leaves ``[*T, ...]``, ``[*T]``: ‖g_i‖ over all leaves of task i."""
     # A norm reduction, not g.pow(2).flatten(...): that makes a θ-sized temporary, and flatten copies the
     # non-contiguous gradients of transposed weights once more (benchmarks/memory_time.py).
-    return torch.sqrt(sum(torch.linalg.vector_norm(g, dim=tuple(range(batch_dims, g.dim()))).square() for g in grads))
+    return torch.sqrt(sum(torch.linalg.vector_norm(g, dim=tuple(range(batch_dims, g.dim()))).square()
+                          for g in tensors))
 
 
 def _is_number(x) -> bool:
@@ -73,7 +75,8 @@ class ProximalAscent:
 
     ``solve(w, objective)`` calls ``objective(theta)`` at every step; it must return a TensorDict whose
     ``loss_*`` entries sum to -Σ_i F̃_i(θ_i) (e.g. :class:`~memrl_trl.objectives.MoreauProximalLoss` on a fresh
-    batch). Other entries are kept, detached, in the result's ``history``.
+    batch). Other entries are kept, detached, in the result's ``history``. :meth:`stop_rule` is the ν rule and
+    the divergence check of one step, which MAML's differentiable inner loop shares.
     """
 
     def __init__(self, steps: int = 8, beta: float = 0.02, nu: float = 0.0,
@@ -87,8 +90,18 @@ class ProximalAscent:
         self.steps, self.beta, self.nu, self.optimizer = int(steps), float(beta), float(nu), optimizer
 
     def solve(self, w: TensorDictBase, objective: Callable[[TensorDictBase], TensorDictBase],
-              steps: int | None = None) -> AdaptationResult:
-        """Adapt task-stacked anchors ``w`` ``[B]``; ``steps`` overrides K (e.g. for adaptation curves)."""
+              steps: int | None = None,
+              on_iterate: Callable[[TensorDictBase], None] | None = None) -> AdaptationResult:
+        """Adapt task-stacked anchors ``w`` ``[B]``.
+
+        Args:
+            w: the anchors, θ⁰ = w.
+            objective: ``theta -> TensorDict`` (see the class docstring), called once per step at θ^k.
+            steps: overrides K (e.g. for adaptation curves).
+            on_iterate: called with a detached copy of every iterate θ^k at which ``objective`` is evaluated, in
+                order (θ⁰ = w first), before that evaluation. The evaluators record adaptation curves with it.
+                It draws no random numbers, so the solve is the same with or without it.
+        """
         K = self.steps if steps is None else int(steps)
         theta = w.detach().clone().requires_grad_(True)
         leaves = list(theta.values(True, True))
@@ -99,17 +112,14 @@ class ProximalAscent:
         taken = torch.zeros(theta.batch_size, dtype=torch.long, device=dev)
         history = []
         for k in range(K):
+            if on_iterate is not None:
+                on_iterate(theta.detach().clone())   # a copy: the steps below update θ in place
             out = objective(theta)
             loss_keys = [key for key in out.keys() if key.startswith("loss_")]
             grads = torch.autograd.grad(sum(out[key] for key in loss_keys), leaves)  # ∇(-F̃), task i in slice i
-            gnorm = _per_task_norm(grads, nb)
+            gnorm = per_task_norm(grads, nb)
             history.append(out.exclude(*loss_keys).detach().set("grad_norm", gnorm))
-            active &= gnorm > self.nu
-            # one host sync for the three decisions of this step
-            nonfinite, any_active, all_active = torch.stack(
-                [~torch.isfinite(gnorm).all(), active.any(), active.all()]).tolist()
-            if nonfinite:
-                raise NonFiniteError(self._diverged(k, gnorm, w))
+            any_active, all_active = self.stop_rule(k, gnorm, active, w)
             if not any_active:
                 break
             with torch.no_grad():
@@ -136,6 +146,21 @@ class ProximalAscent:
             grad_norm=history[-1]["grad_norm"],
             history=TensorDict.stack(history) if history else TensorDict(batch_size=[0]),
         )
+
+    def stop_rule(self, k: int, gnorm: torch.Tensor, active: torch.Tensor, w: TensorDictBase) -> tuple[bool, bool]:
+        """The decisions of inner step ``k`` from the per-task gradient norms ``gnorm`` ``[B]`` at θ^k.
+
+        Clears, in place, ``active`` for every task with ‖∇F̃_i(θ^k)‖ ≤ ν, and raises
+        :class:`~memrl_trl.validation.NonFiniteError` (naming the step, the tasks and the step size, see
+        :meth:`_diverged`) when a norm is NaN or Inf. Returns (whether any task is still active, whether all
+        are), read in one host sync. ``w`` is the solve's anchor, named in the message.
+        """
+        active &= gnorm > self.nu
+        nonfinite, any_active, all_active = torch.stack(
+            [~torch.isfinite(gnorm).all(), active.any(), active.all()]).tolist()
+        if nonfinite:
+            raise NonFiniteError(self._diverged(k, gnorm, w))
+        return any_active, all_active
 
     def _diverged(self, k: int, gnorm: torch.Tensor, w: TensorDictBase) -> str:
         """The message of a non-finite gradient norm at inner step ``k``."""

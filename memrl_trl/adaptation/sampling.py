@@ -18,6 +18,7 @@ from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import IndependentNormal
 
+from memrl_trl.adaptation.source import SampledSource
 from memrl_trl.modules.distributions import InverseCDFCategorical
 
 __all__ = ["BACKENDS", "TrajectorySampler"]
@@ -51,12 +52,16 @@ def _direct_parts(env, policy) -> tuple[torch.nn.Module, str, list, dict, type, 
             dict(prob.distribution_kwargs))
 
 
-class TrajectorySampler:
+class TrajectorySampler(SampledSource):
     """Collects one episode per sub-env of a ``[B, D]`` env, with per-task parameters θ ``[B]``.
+
+    An objective source (:mod:`memrl_trl.adaptation.source`): ``estimate(objective, θ)`` evaluates an
+    algorithm's objective on a fresh batch ``sample(θ)``, the sampled estimator of eq. 8-9.
 
     With ``backend="collector"`` (the default) a TorchRL ``Collector`` is built once with
     ``reset_at_each_iter=True`` and ``frames_per_batch = B·D·H``, so every batch is exactly one fresh episode
-    per sub-env and picks up goals set since the last batch (the torchrl notes, §2.2). ``sample(theta)`` swaps
+    per sub-env and picks up goals set since the last batch (a collector carries its last tensordict over to the
+    next batch, so without the reset a new goal would only take effect after the next reset). ``sample(theta)`` swaps
     the task-stacked parameters into the policy for the duration of the collection; the task-batched layers
     (``memrl_trl.modules``) apply task i's parameters to row i.
 
@@ -95,7 +100,8 @@ class TrajectorySampler:
             reset_at_each_iter=True,
             track_traj_ids=False,
             exploration_type=ExplorationType.RANDOM,
-            # Keep the raw env: the MLP policy needs no InitTracker (see the torchrl notes, §2.4).
+            # Keep the raw env: the MLP policy needs no InitTracker, which TorchRL 0.15 asks for (a FutureWarning) on
+            # every env without an "is_init" key, and would add as a TransformedEnv from 0.16 on.
             auto_register_policy_transforms=False,
         )
         self._batches = iter(self.collector)
@@ -116,6 +122,7 @@ class TrajectorySampler:
             return draw()
         with params.detach().to_module(self.policy, preserve_module_state=False):
             return draw()
+
 
     def _rollout(self) -> TensorDictBase:
         """One episode per sub-env on plain tensors, in the Collector's order of random draws, as one TensorDict.
@@ -174,13 +181,13 @@ class TrajectorySampler:
         task_h = {k: v.unsqueeze(t).expand(*bs, H, *v.shape[t:]) for k, v in task.items()}
         nxt = TensorDict(
             {self._obs_key: torch.stack(next_observations, dim=t), "task": {k: v.clone() for k, v in task_h.items()},
-             "step_count": next_step, "reward": torch.stack(rewards, dim=t), "done": terminated | truncated,
+             "elapsed_steps": next_step, "reward": torch.stack(rewards, dim=t), "done": terminated | truncated,
              "terminated": terminated, "truncated": truncated},
             batch_size=full, device=dev,
         )
         out = TensorDict(
             {self._obs_key: torch.stack(observations, dim=t), "task": {k: v.clone() for k, v in task_h.items()},
-             "step_count": step, "done": false.clone(), "terminated": false.clone(),
+             "elapsed_steps": step, "done": false.clone(), "terminated": false.clone(),
              "truncated": false.clone(), "action": torch.stack(actions, dim=t),
              **{key: torch.stack(store, dim=t) for key, store in zip(self._out_keys, outputs)}, "next": nxt},
             batch_size=full, device=dev,

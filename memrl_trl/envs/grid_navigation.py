@@ -8,8 +8,9 @@ and s*_i the task's goal.
 One env holds a batch ``[num_tasks, num_trajectories]``: row i runs task i, column j its j-th trajectory.
 The goal of each task is a task parameter. It lives in an env buffer (``set_task`` / ``get_task``) and is
 copied into every tensordict under ``("task", "goal")``, so ``_step`` only reads its input. ``_reset`` always
-returns every key for the full batch: TorchRL zero-fills the keys a partial reset omits, which would silently
-move goals to the origin (see the torchrl-0.15 notes, §1.5).
+returns every key for the full batch: TorchRL merges a partial reset's output into the batch as
+``where(~_reset, reset_out, pad=0)``, so a key it omits is zero-filled, which would silently move goals to the
+origin.
 
 Episodes have a fixed horizon H and end by truncation only, so all sub-envs finish together and no partial
 reset ever happens in a collector.
@@ -66,8 +67,11 @@ class GridNavigationEnv(EnvBase):
         check_actions: check at every step that actions are integer indices in 0..4 (one reduction and, on
             a GPU, one host sync per step); samplers whose actions are valid by construction may turn it off.
 
-    Keys: ``"observation"`` (float32 (x, y)), ``("task", "goal")``, ``"step_count"``; action ``"action"``
-    (int64 index 0..4); reward ``("next", "reward")`` of shape ``[..., 1]``.
+    Keys: ``"observation"`` (float32 (x, y)), ``("task", "goal")``, ``"elapsed_steps"`` (int64 ``[..., 1]``, the
+    steps taken in the episode: 0 at reset, H at truncation); action ``"action"`` (int64 index 0..4); reward
+    ``("next", "reward")`` of shape ``[..., 1]``. No key is one that TorchRL's standard transforms write
+    (``StepCounter``'s ``"step_count"``, ``RewardSum``'s ``"episode_reward"``, ``InitTracker``'s ``"is_init"``),
+    so wrapping the env in them adds their keys beside its own.
 
     >>> env = GridNavigationEnv(num_tasks=3, num_trajectories=10, horizon=20)
     >>> env.set_task(TensorDict(goal=torch.tensor([[4, 4], [-4, 3], [2, -4]]), batch_size=[3]))
@@ -116,7 +120,7 @@ class GridNavigationEnv(EnvBase):
         self.observation_spec = Composite(
             observation=cell,
             task=Composite(goal=cell.clone(), shape=bs, device=dev),
-            step_count=Bounded(0, self.horizon, shape=(*bs, 1), dtype=torch.int64, device=dev),
+            elapsed_steps=Bounded(0, self.horizon, shape=(*bs, 1), dtype=torch.int64, device=dev),
             shape=bs, device=dev,
         )
         self.action_spec = Categorical(len(ACTIONS), shape=bs, device=dev)
@@ -198,7 +202,7 @@ class GridNavigationEnv(EnvBase):
         return TensorDict(
             observation=obs,
             task=TensorDict(goal=self.goals.unsqueeze(1).expand(*bs, 2).clone(), batch_size=bs, device=self.device),
-            step_count=torch.zeros(*bs, 1, dtype=torch.int64, device=self.device),
+            elapsed_steps=torch.zeros(*bs, 1, dtype=torch.int64, device=self.device),
             batch_size=bs, device=self.device,
         )
 
@@ -243,13 +247,13 @@ class GridNavigationEnv(EnvBase):
             self._check_actions(action)
         goal = tensordict["task", "goal"]
         obs, reward, _ = self.transition(tensordict["observation"], action, goal)
-        step_count = tensordict["step_count"] + 1
-        truncated = step_count >= self.horizon
+        elapsed_steps = tensordict["elapsed_steps"] + 1
+        truncated = elapsed_steps >= self.horizon
         return TensorDict(
             observation=obs,
             # the sub-tensordict carries the device too: otherwise the outer constructor converts it (≈10 µs)
             task=TensorDict(goal=goal, batch_size=tensordict.batch_size, device=self.device),
-            step_count=step_count,
+            elapsed_steps=elapsed_steps,
             reward=reward,
             done=truncated,
             terminated=torch.zeros_like(truncated),

@@ -6,6 +6,13 @@ that speaks gymnasium: ``gymnasium.make("memrl_trl/GridNavigation-v0", goal=(4, 
 TorchRL's ``GymEnv``. ``benchmarks/throughput.py`` uses it for the per-task loop that meta-RL libraries
 built on gym environments run (one task at a time, a vector env of D copies per task); tests check that
 its transitions are the batched env's.
+
+``import memrl_trl`` registers the id. ``gymnasium.make`` wraps the env (``OrderEnforcing``,
+``PassiveEnvChecker``; ``TimeLimit`` too when ``max_episode_steps`` is given), and gymnasium 1.x wrappers forward
+no custom method: reach the task verbs through ``env.unwrapped.set_task(goal)`` or
+``env.get_wrapper_attr("set_task")(goal)``. In a vector env, ``venv.call("set_task", goal)`` gives every copy the
+same task, and ``venv.envs[i].unwrapped.set_task(goal_i)`` one copy its own (``SyncVectorEnv``). The new task
+applies from the next step on.
 """
 
 from __future__ import annotations
@@ -84,7 +91,3 @@ class GridNavigationGymEnv(gymnasium.Env):
         reward = float(np.exp(-np.abs(self._obs - self.goal).sum()))
         self._t += 1
         return self._obs.copy(), reward, False, self._t >= self.horizon, {}
-
-
-if ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=ENV_ID, entry_point="memrl_trl.envs.gym_grid:GridNavigationGymEnv")

@@ -11,8 +11,11 @@ reward's forward term depends on the task:
 
 v_x is the envs' own ``info["x_velocity"]`` (HalfCheetah: Δqpos[0]/dt over one step of ``frame_skip`` physics
 steps; Ant: Δx of the torso / dt). ``gymnasium.make("memrl_trl/HalfCheetahVel-v0", velocity=1.5)`` builds one
-task (the ids are registered by ``import memrl_trl.envs``); ``env.unwrapped.set_task(velocity=0.5)`` changes it
-(gymnasium's wrappers forward no custom methods).
+task (``import memrl_trl`` registers the ids, with ``max_episode_steps=1000``). ``gymnasium.make`` wraps the env
+(``TimeLimit``, ``OrderEnforcing``, ``PassiveEnvChecker``) and gymnasium 1.x wrappers forward no custom method, so
+the task is set through ``env.unwrapped.set_task(velocity=0.5)`` or ``env.get_wrapper_attr("set_task")(velocity=0.5)``;
+in a vector env, ``venv.call("set_task", velocity=0.5)`` sets every copy's. The new task applies from the next step
+on.
 :class:`~memrl_trl.envs.locomotion.MujocoTaskEnv` steps many of them as one batched TorchRL env.
 """
 

@@ -6,6 +6,13 @@ r = -‖s' - g‖₂, truncation at step H, and optional termination when both c
 ``goal_tolerance`` of the goal. For code that speaks gymnasium:
 ``gymnasium.make("memrl_trl/PointNavigation-v0", goal=(0.3, -0.2))``, its vector envs, or TorchRL's ``GymEnv``.
 Tests check that its transitions are the batched env's.
+
+``import memrl_trl`` registers the id. ``gymnasium.make`` wraps the env (``OrderEnforcing``,
+``PassiveEnvChecker``; ``TimeLimit`` too when ``max_episode_steps`` is given), and gymnasium 1.x wrappers forward
+no custom method: reach the task verbs through ``env.unwrapped.set_task(goal)`` or
+``env.get_wrapper_attr("set_task")(goal)``. In a vector env, ``venv.call("set_task", goal)`` gives every copy the
+same task, and ``venv.envs[i].unwrapped.set_task(goal_i)`` one copy its own (``SyncVectorEnv``). The new task
+applies from the next step on.
 """
 
 from __future__ import annotations
@@ -89,7 +96,3 @@ class PointNavigationGymEnv(gymnasium.Env):
         terminated = self.goal_tolerance is not None and bool((np.abs(delta) < self.goal_tolerance).all())
         self._t += 1
         return self._obs.copy(), reward, terminated, self._t >= self.horizon, {}
-
-
-if POINT_ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=POINT_ENV_ID, entry_point="memrl_trl.envs.gym_point:PointNavigationGymEnv")

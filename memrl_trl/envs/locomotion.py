@@ -51,7 +51,7 @@ ANT_DIR_ID = "memrl_trl/AntDir-v0"
 
 
 def register() -> None:
-    """Register the gymnasium ids (idempotent; ``import memrl_trl.envs`` calls it)."""
+    """Register the gymnasium ids (idempotent; ``import memrl_trl`` has registered them, see ``memrl_trl.GYM_IDS``)."""
     for env_id, cls in ((CHEETAH_VEL_ID, "HalfCheetahVelGymEnv"), (CHEETAH_DIR_ID, "HalfCheetahDirGymEnv"),
                         (ANT_DIR_ID, "AntDirGymEnv")):
         if env_id not in gymnasium.registry:
@@ -99,7 +99,7 @@ class MujocoTaskEnv(EnvBase):
             where the family supports it. Resets always go through gymnasium (its reset noise and task setting).
         **env_kwargs: passed to the gymnasium env (e.g. ``ctrl_cost_weight``, ``reset_noise_scale``).
 
-    Keys: ``"observation"`` (float32), ``("task", <field>)`` (float32 ``[..., 1]``), ``"step_count"`` (int64
+    Keys: ``"observation"`` (float32), ``("task", <field>)`` (float32 ``[..., 1]``), ``"elapsed_steps"`` (int64
     ``[..., 1]``); ``"action"``; ``("next", "reward")`` ``[..., 1]``; ``"done"``, ``"terminated"``, ``"truncated"``.
     """
 
@@ -171,7 +171,7 @@ class MujocoTaskEnv(EnvBase):
             observation=Unbounded(shape=(*bs, self._obs_dim), dtype=torch.float32, device=dev),
             task=Composite({f: Bounded(lo, hi, shape=scalar, dtype=torch.float32, device=dev)
                             for f, (lo, hi) in self.task_fields.items()}, shape=bs, device=dev),
-            step_count=Bounded(0, self.horizon, shape=scalar, dtype=torch.int64, device=dev),
+            elapsed_steps=Bounded(0, self.horizon, shape=scalar, dtype=torch.int64, device=dev),
             **{k: Unbounded(shape=scalar, dtype=torch.float32, device=dev) for k in self.info_keys},
             shape=bs, device=dev,
         )
@@ -244,7 +244,7 @@ class MujocoTaskEnv(EnvBase):
         out = TensorDict(
             observation=torch.from_numpy(obs).to(torch.float32).view(B, D, self._obs_dim),
             task=self._task_td(),
-            step_count=self._steps.clone(),
+            elapsed_steps=self._steps.clone(),
             batch_size=self.batch_size,
         )
         for k in self.info_keys:
@@ -265,14 +265,14 @@ class MujocoTaskEnv(EnvBase):
             obs, reward, terminated, info = self._rollout_step(action)
         else:
             obs, reward, terminated, _, info = self._vec.step(action)
-        step_count = tensordict.get("step_count").cpu() + 1
-        self._steps = step_count.clone()
+        elapsed_steps = tensordict.get("elapsed_steps").cpu() + 1
+        self._steps = elapsed_steps.clone()
         terminated = torch.from_numpy(terminated).view(B, D, 1)
-        truncated = step_count >= self.horizon
+        truncated = elapsed_steps >= self.horizon
         out = TensorDict(
             observation=torch.from_numpy(obs).to(torch.float32).view(B, D, self._obs_dim),
             task=tensordict.get("task").clone(),
-            step_count=step_count,
+            elapsed_steps=elapsed_steps,
             reward=torch.from_numpy(reward).to(torch.float32).view(B, D, 1),
             done=terminated | truncated,
             terminated=terminated,

@@ -68,7 +68,7 @@ class PointNavigationEnv(EnvBase):
         device: torch device.
         seed: seed of ``self.rng``, the generator ``sample_tasks`` draws from when given none.
 
-    Keys: ``"observation"`` (float32 position (x, y)), ``("task", "goal")`` (float32 (x, y)), ``"step_count"``
+    Keys: ``"observation"`` (float32 position (x, y)), ``("task", "goal")`` (float32 (x, y)), ``"elapsed_steps"``
     (int64, ``[..., 1]``); action ``"action"`` (float32 ``[..., 2]``); reward ``("next", "reward")`` ``[..., 1]``;
     ``"done"``, ``"terminated"``, ``"truncated"`` (bool ``[..., 1]``).
 
@@ -117,7 +117,7 @@ class PointNavigationEnv(EnvBase):
         self.observation_spec = Composite(
             observation=position,
             task=Composite(goal=position.clone(), shape=bs, device=dev),
-            step_count=Bounded(0, self.horizon, shape=(*bs, 1), dtype=torch.int64, device=dev),
+            elapsed_steps=Bounded(0, self.horizon, shape=(*bs, 1), dtype=torch.int64, device=dev),
             shape=bs, device=dev,
         )
         self.action_spec = Bounded(-self.max_action, self.max_action, shape=(*bs, 2), dtype=torch.float32, device=dev)
@@ -198,7 +198,7 @@ class PointNavigationEnv(EnvBase):
         return TensorDict(
             observation=torch.zeros(*bs, 2, device=self.device),
             task=TensorDict(goal=self.goals.unsqueeze(1).expand(*bs, 2).clone(), batch_size=bs, device=self.device),
-            step_count=torch.zeros(*bs, 1, dtype=torch.int64, device=self.device),
+            elapsed_steps=torch.zeros(*bs, 1, dtype=torch.int64, device=self.device),
             batch_size=bs, device=self.device,
         )
 
@@ -236,8 +236,8 @@ class PointNavigationEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         goal = tensordict["task", "goal"]
         obs, reward, terminated = self.transition(tensordict["observation"], tensordict["action"], goal)
-        step_count = tensordict["step_count"] + 1
-        truncated = step_count >= self.horizon
+        elapsed_steps = tensordict["elapsed_steps"] + 1
+        truncated = elapsed_steps >= self.horizon
         if terminated is None:
             terminated, done = torch.zeros_like(truncated), truncated
         else:
@@ -246,7 +246,7 @@ class PointNavigationEnv(EnvBase):
             observation=obs,
             # the sub-tensordict carries the device too: otherwise the outer constructor converts it
             task=TensorDict(goal=goal, batch_size=tensordict.batch_size, device=self.device),
-            step_count=step_count,
+            elapsed_steps=elapsed_steps,
             reward=reward,
             done=done,
             terminated=terminated,

@@ -1,11 +1,12 @@
-"""The exact-gradient oracle: a stand-in for a trajectory sampler whose objective is the exact J_i.
+"""The exact-gradient oracle: an objective source whose objectives use the exact J_i instead of samples.
 
 With ``exact=true`` (top-level config key) the trainer hands every meta-algorithm an :class:`ExactOracle`
-instead of a :class:`~memrl_trl.adaptation.TrajectorySampler`. It offers the same task verbs
-(``num_tasks``, ``set_tasks``), and algorithms that find one build their objectives from
-:meth:`ExactOracle.objective` — the exact J_i(θ_i) of :class:`~memrl_trl.exact.TabularGrid`, differentiable, so
-autograd gives the exact ∇J_i(θ_i) (and, differentiated twice, the exact Hessian that MAML needs) — instead
-of the sampled estimator of eq. 8-9. Methods can then be compared free of sampling noise.
+instead of a :class:`~memrl_trl.adaptation.TrajectorySampler`. Both are objective sources
+(:mod:`memrl_trl.adaptation.source`): the same task verbs (``num_tasks``, ``set_tasks``) and the same
+``estimate(objective, θ)``, which here evaluates ``objective.exact(J, params=θ)`` with the exact J_i(θ_i) of
+:class:`~memrl_trl.exact.TabularGrid`. J is differentiable, so autograd gives the exact ∇J_i(θ_i), and MAML, which
+differentiates twice, gets the exact Hessian. The sampled estimator of eq. 8-9 is not used, so methods can be
+compared free of sampling noise. Algorithms never ask which source they have.
 
 The oracle keeps the sampler it wraps for sampled diagnostics (``sample``), so the trainer's and the
 evaluation's sampled returns keep working unchanged.
@@ -14,18 +15,14 @@ evaluation's sampled returns keep working unchanged.
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 
 from memrl_trl.envs.family import as_tasks
 from memrl_trl.exact.tabular import TabularGrid
 from memrl_trl.objectives.moreau import squared_distance
+from memrl_trl.objectives.policy_gradient import exact_objective
 
-__all__ = ["ExactOracle", "is_exact"]
-
-
-def is_exact(source) -> bool:
-    """Whether ``source`` (a sampler or an oracle) gives exact objectives."""
-    return isinstance(source, ExactOracle)
+__all__ = ["ExactOracle"]
 
 
 class ExactOracle:
@@ -86,13 +83,7 @@ class ExactOracle:
         ``loss_objective`` = -Σ_i J_i(θ_i) (its gradient is the exact -∇J_i in slice i); ``objective``,
         ``return`` (both the exact J_i, detached) and ``return_mean``.
         """
-        J = self.expected_return(params)
-        return TensorDict(
-            loss_objective=-J.sum(),
-            objective=J.detach(),
-            **{"return": J.detach()},
-            return_mean=J.detach().mean(),
-        )
+        return exact_objective(self.expected_return(params))
 
     def proximal_objective(self, params: TensorDictBase, anchor: TensorDictBase, lam: float) -> TensorDictBase:
         """The exact inner objective of MEMRL, -F_i(θ_i) = -J_i(θ_i) + λ/2‖θ_i - w_i‖², split into losses.
@@ -102,6 +93,12 @@ class ExactOracle:
         """
         prox = 0.5 * lam * squared_distance(params, anchor)
         return self.objective(params).set("loss_proximal", prox.sum()).set("proximal", prox.detach())
+
+    def estimate(self, objective, params: TensorDictBase, **kwargs):
+        """``objective.exact(J, params=params, **kwargs)`` with the exact J_i(θ_i) ``[B]``, differentiable in
+        ``params``. This is the exact half of the objective-source protocol (:mod:`memrl_trl.adaptation.source`);
+        a sampler's ``estimate`` evaluates the same objective on a fresh batch."""
+        return objective.exact(self.expected_return(params), params=params, **kwargs)
 
     def sample(self, params: TensorDictBase | None = None) -> TensorDictBase:
         """Sampled trajectories from the wrapped sampler (diagnostics only; gradients never use them)."""

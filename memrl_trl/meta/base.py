@@ -1,8 +1,9 @@
-"""What every meta-algorithm offers the trainer and the evaluation."""
+"""What every meta-algorithm offers the trainer and the evaluation, and the meta-step they share."""
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
@@ -10,7 +11,7 @@ from tensordict import TensorDictBase
 
 from memrl_trl.adaptation.proximal import AdaptationResult
 
-__all__ = ["MetaAlgorithm", "MetaStep"]
+__all__ = ["MetaAlgorithm", "MetaStep", "adaptation_metrics"]
 
 
 @dataclass
@@ -28,14 +29,30 @@ class MetaStep:
     metrics: dict[str, float] = field(default_factory=dict)
 
 
-class MetaAlgorithm:
-    """Base class: holds the meta-parameters w (the policy's own parameters, as a TensorDict).
+def adaptation_metrics(result: AdaptationResult) -> dict[str, float]:
+    """The training metrics of an inner solve: ``train/pre_adaptation_return`` (the sampled return at θ⁰ = w),
+    ``train/inner_steps`` and ``train/inner_grad_norm`` (at the last point evaluated), means over the tasks."""
+    return {
+        "train/pre_adaptation_return": float(result.history["return"][0].mean()),
+        "train/inner_steps": float(result.steps.float().mean()),
+        "train/inner_grad_norm": float(result.grad_norm.mean()),
+    }
 
-    Subclasses implement ``adapt(sampler, steps=None)`` (the per-task adaptation used in training and at
-    evaluation) and ``step(sampler)`` (one meta-iteration on the tasks currently set in the sampler).
+
+class MetaAlgorithm:
+    """Base class: holds the meta-parameters w (the policy's own parameters, as a TensorDict) and moves them.
+
+    Subclasses implement ``adapt(sampler, steps=None, on_iterate=None)`` (the per-task adaptation used in
+    training and at evaluation) and ``step(sampler)`` (one meta-iteration on the tasks currently set in the
+    sampler). ``sampler`` is an objective source (:mod:`memrl_trl.adaptation.source`): a trajectory sampler, or
+    an exact oracle with ``exact=true``; algorithms read their objectives through ``sampler.estimate`` and never
+    ask which one they have. Every algorithm moves w by :meth:`apply_direction`, the meta-step they share:
+    w ← w + α · direction, or one step of the ``meta_optimizer`` built by :meth:`init_meta_optimizer`.
     """
 
     name = "base"
+    #: α, the meta step size of :meth:`apply_direction` (or the meta-optimizer's learning rate)
+    alpha: float
 
     def __init__(self, policy, meta_batch_size: int):
         if int(meta_batch_size) != meta_batch_size or meta_batch_size < 1:
@@ -49,11 +66,37 @@ class MetaAlgorithm:
         """The meta-parameters w: a TensorDict of the policy's own Parameters (``from_module``, no copy)."""
         raise NotImplementedError
 
-    def adapt(self, sampler, steps: int | None = None) -> AdaptationResult:
+    def adapt(self, sampler, steps: int | None = None,
+              on_iterate: Callable[[TensorDictBase], None] | None = None) -> AdaptationResult:
+        """Adapt w to every task set in ``sampler``; ``steps`` overrides K.
+
+        ``on_iterate``, when given, is called with a copy of every iterate θ^k ``[B]`` at which the adaptation
+        evaluates its objective, in order (θ⁰ = w first): the evaluators' adaptation curves are recorded with it
+        (:meth:`~memrl_trl.adaptation.ProximalAscent.solve`'s hook of the same name).
+        """
         raise NotImplementedError
 
     def step(self, sampler) -> MetaStep:
         raise NotImplementedError
+
+    def init_meta_optimizer(self, meta_optimizer: Callable[..., torch.optim.Optimizer] | None) -> None:
+        """Build ``meta_optimizer(params of w, lr=α)`` (``None``: the plain step). Call once w and α exist."""
+        if meta_optimizer is not None:
+            self.meta_optimizer = meta_optimizer(list(self.w.values(True, True)), lr=self.alpha)
+
+    @torch.no_grad()
+    def apply_direction(self, direction: TensorDictBase) -> None:
+        """The meta-step: w ← w + α · direction (an ascent direction shaped like w), or, with a meta-optimizer,
+        one step of it with -direction as the gradient of w (SGD with lr α is the plain step)."""
+        if self.meta_optimizer is None:
+            for p, g in zip(self.w.values(True, True), direction.values(True, True)):
+                p.add_(g, alpha=self.alpha)
+            return
+        for p, g in zip(self.w.values(True, True), direction.values(True, True)):
+            p.grad = -g
+        with torch.enable_grad():
+            self.meta_optimizer.step()
+        self.meta_optimizer.zero_grad(set_to_none=True)
 
     def state_dict(self) -> dict:
         """A snapshot (copies, not views): later updates of w or of the optimizer's moments leave it unchanged."""

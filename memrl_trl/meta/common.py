@@ -1,9 +1,12 @@
-"""Pieces the policy-gradient baselines share: the objective source, the plain inner loop, the meta update.
+"""Pieces the policy-gradient baselines share: the plain inner loop and the per-task gradient.
 
 MAML, FO-MAML, Reptile and multi-task PG all adapt at evaluation time with plain policy-gradient ascent on
 J̃_i (the inner solver's K and β, no proximal term), and all move w along an ascent direction with a step
-size or a ``torch.optim`` meta-optimizer. Only what each computes as that direction differs, which is what
-their own modules contain.
+size or a ``torch.optim`` meta-optimizer (:meth:`~memrl_trl.meta.MetaAlgorithm.apply_direction`, which MEMRL
+uses too). Only what each computes as that direction differs, which is what their own modules contain. Their
+objective is :class:`~memrl_trl.objectives.PolicyGradientLoss`, read through the objective source
+(:mod:`memrl_trl.adaptation.source`): the sampled estimator of eq. 8-9 from a trajectory sampler, the exact J_i
+from an exact oracle.
 """
 
 from __future__ import annotations
@@ -13,23 +16,16 @@ from collections.abc import Callable
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
-from memrl_trl.exact.oracle import is_exact
-from memrl_trl.meta.base import MetaAlgorithm, MetaStep
+from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent, per_task_norm
+from memrl_trl.meta.base import MetaAlgorithm, MetaStep, adaptation_metrics
 from memrl_trl.objectives.policy_gradient import PolicyGradientLoss
 
-__all__ = ["PolicyGradientMeta", "like", "no_adaptation", "per_task_norm", "task_objective", "td_norm"]
+__all__ = ["PolicyGradientMeta", "like", "no_adaptation", "per_task_norm", "td_norm"]
 
 
 def td_norm(td: TensorDictBase) -> float:
     """Euclidean norm over all leaves of a TensorDict."""
     return float(torch.sqrt(sum(torch.linalg.vector_norm(v).square() for v in td.values(True, True))))
-
-
-def per_task_norm(tensors, batch_dims: int) -> torch.Tensor:
-    """Per-task Euclidean norm over leaves ``[*T, ...]`` (a reduction: no θ-sized temporaries)."""
-    return torch.sqrt(sum(torch.linalg.vector_norm(t, dim=tuple(range(batch_dims, t.dim()))).square()
-                          for t in tensors))
 
 
 def like(td: TensorDictBase, tensors, batch_size=None) -> TensorDictBase:
@@ -38,17 +34,6 @@ def like(td: TensorDictBase, tensors, batch_size=None) -> TensorDictBase:
     for key, t in zip(td.keys(True, True), tensors):
         out.set(key, t)
     return out
-
-
-def task_objective(loss: PolicyGradientLoss, source, theta: TensorDictBase) -> TensorDictBase:
-    """-Σ_i J̃_i(θ_i) as ``loss_objective`` (plus detached diagnostics) for task-stacked θ ``[B]``.
-
-    From a fresh batch D ~ π(·; θ_i) and the paper's estimator (eq. 8-9) when ``source`` is a sampler, or
-    the exact J_i when it is an :class:`~memrl_trl.exact.ExactOracle` (``exact=true``).
-    """
-    if is_exact(source):
-        return source.objective(theta)
-    return loss(source.sample(theta), params=theta)
 
 
 class PolicyGradientMeta(MetaAlgorithm):
@@ -84,33 +69,24 @@ class PolicyGradientMeta(MetaAlgorithm):
         self.loss = PolicyGradientLoss(policy, gamma=gamma, baseline=baseline, gae_lambda=gae_lambda,
                                        normalize_advantages=normalize_advantages)
         self.inner, self.alpha = inner, float(alpha)
-        if meta_optimizer is not None:
-            self.meta_optimizer = meta_optimizer(list(self.w.values(True, True)), lr=self.alpha)
+        self.init_meta_optimizer(meta_optimizer)
 
     @property
     def w(self) -> TensorDictBase:
         return self.loss.actor_network_params
 
     def objective(self, source, theta: TensorDictBase) -> TensorDictBase:
-        return task_objective(self.loss, source, theta)
+        """-Σ_i J̃_i(θ_i) as ``loss_objective`` (plus detached diagnostics) for task-stacked θ ``[B]``: the
+        paper's estimator (eq. 8-9) on a fresh batch D ~ π(·; θ_i) from a sampler, the exact J_i from an exact
+        oracle (``source.estimate``)."""
+        return source.estimate(self.loss, theta)
 
-    def adapt(self, sampler, steps: int | None = None) -> AdaptationResult:
-        """K steps of plain policy-gradient ascent on each task's J̃_i from θ⁰ = w, all tasks at once."""
+    def adapt(self, sampler, steps: int | None = None,
+              on_iterate: Callable[[TensorDictBase], None] | None = None) -> AdaptationResult:
+        """K steps of plain policy-gradient ascent on each task's J̃_i from θ⁰ = w, all tasks at once
+        (``on_iterate``: see :meth:`~memrl_trl.meta.MetaAlgorithm.adapt`)."""
         w = self.w.data.expand(sampler.num_tasks)
-        return self.inner.solve(w, lambda theta: self.objective(sampler, theta), steps=steps)
-
-    @torch.no_grad()
-    def apply_direction(self, direction: TensorDictBase) -> None:
-        """w ← w + α · direction (or one meta-optimizer step on -direction)."""
-        if self.meta_optimizer is None:
-            for p, g in zip(self.w.values(True, True), direction.values(True, True)):
-                p.add_(g, alpha=self.alpha)
-            return
-        for p, g in zip(self.w.values(True, True), direction.values(True, True)):
-            p.grad = -g.clone()
-        with torch.enable_grad():
-            self.meta_optimizer.step()
-        self.meta_optimizer.zero_grad(set_to_none=True)
+        return self.inner.solve(w, lambda theta: self.objective(sampler, theta), steps=steps, on_iterate=on_iterate)
 
     def meta_gradient(self, sampler) -> tuple[TensorDictBase, AdaptationResult, TensorDictBase]:
         """(ascent direction for w, the adaptation, outer diagnostics); MAML and FO-MAML define it."""
@@ -121,9 +97,7 @@ class PolicyGradientMeta(MetaAlgorithm):
         direction, result, outer = self.meta_gradient(sampler)
         self.apply_direction(direction)
         metrics = {
-            "train/pre_adaptation_return": float(result.history["return"][0].mean()),
-            "train/inner_steps": float(result.steps.float().mean()),
-            "train/inner_grad_norm": float(result.grad_norm.mean()),
+            **adaptation_metrics(result),
             "train/outer_return": float(outer["return"].mean()),
             "train/meta_grad_norm": td_norm(direction),
         }

@@ -28,7 +28,17 @@ trajectory's first done (auto-reset episodes inside the window) are masked out o
 are 0 and their log-probs constants.
 
 With ``exact=true`` the inner and outer J_i are the exact DP values (:class:`~memrl_trl.exact.ExactOracle`),
-and the meta-gradient is autograd through the exact J and the K inner steps.
+and the meta-gradient is autograd through the exact J and the K inner steps. The inner objective is a
+:class:`DiceObjective`, read through the objective source (:mod:`memrl_trl.adaptation.source`), which picks the
+surrogate or the exact J without MAML asking.
+
+**What MAML shares with the other algorithms.** The meta-step
+(:meth:`~memrl_trl.meta.MetaAlgorithm.apply_direction`), the ν stop rule and divergence check of every inner step
+(:meth:`~memrl_trl.adaptation.ProximalAscent.stop_rule`) and, at evaluation, the plain-PG ``adapt``. Its
+training loop (:meth:`MAML.adapt_differentiably`) stays its own. It must keep every step's graph, so it builds
+θ^{k+1} out of place, while :meth:`~memrl_trl.adaptation.ProximalAscent.solve` updates θ in place under
+``no_grad``, which is what keeps MEMRL's memory flat in K. It also ascends the DiCE value directly, while the
+solver minimises -F̃, optionally with a ``torch.optim`` optimizer.
 
 Memory: every θ^k and the graph of every inner gradient are kept for the outer backward pass, so MAML's
 memory grows linearly with K — unlike MEMRL's (the point of ``benchmarks/memory_time.py``).
@@ -41,13 +51,16 @@ from collections.abc import Callable
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
-from memrl_trl.exact.oracle import is_exact
-from memrl_trl.meta.common import PolicyGradientMeta, like, per_task_norm
-from memrl_trl.objectives.policy_gradient import advantage_normalization, baseline_values, discounted_reward_to_go
-from memrl_trl.validation import NonFiniteError
+from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent, per_task_norm
+from memrl_trl.meta.common import PolicyGradientMeta, like
+from memrl_trl.objectives.policy_gradient import (
+    PolicyGradientLoss,
+    advantage_normalization,
+    baseline_values,
+    discounted_reward_to_go,
+)
 
-__all__ = ["MAML", "dice_surrogate", "magic_box"]
+__all__ = ["MAML", "DiceObjective", "dice_surrogate", "magic_box"]
 
 
 def magic_box(x: torch.Tensor) -> torch.Tensor:
@@ -93,6 +106,37 @@ def dice_surrogate(log_prob: torch.Tensor, reward: torch.Tensor, gamma: float, b
     return value.mean(-1)
 
 
+class DiceObjective:
+    """MAML's inner objective for the objective-source protocol (:mod:`memrl_trl.adaptation.source`).
+
+    Both entry points return (per-task value ``[B]`` whose derivatives estimate those of J_i, detached
+    diagnostics ``objective``, ``return`` and ``return_mean``): ``objective(batch, params=θ)`` is the DiCE
+    surrogate of a batch D ~ π(·; θ_i) (:func:`dice_surrogate`), and ``objective.exact(J, params=θ)`` is J_i(θ_i).
+
+    Args:
+        loss: the policy-gradient loss whose log-probs, done-masked rewards and observations it reads.
+        gamma: discount γ.
+        baseline: ``"none"``, ``"leave_one_out"`` or ``"linear"``.
+        normalize: pytorch-maml-rl's normalisation (see :func:`dice_surrogate`).
+    """
+
+    def __init__(self, loss: PolicyGradientLoss, gamma: float, baseline: str = "none", normalize: bool = False):
+        self.loss, self.gamma, self.baseline, self.normalize = loss, float(gamma), baseline, bool(normalize)
+
+    def __call__(self, batch: TensorDictBase, params: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
+        reward, valid = self.loss.rewards(batch)            # zero after each trajectory's first done
+        value = dice_surrogate(self.loss.log_prob(batch, params), reward, self.gamma, self.baseline, valid=valid,
+                               observation=self.loss.observation(batch), normalize=self.normalize)
+        ret = discounted_reward_to_go(reward, self.gamma)[..., 0].mean(-1)
+        diag = TensorDict(objective=value.detach(), **{"return": ret}, return_mean=ret.mean(),
+                          batch_size=[])
+        return value, diag
+
+    def exact(self, J: torch.Tensor, params: TensorDictBase | None = None) -> tuple[torch.Tensor, TensorDictBase]:
+        """J_i(θ_i) itself: its derivatives are the exact ones (``params`` is unused: J already depends on it)."""
+        return J, TensorDict(objective=J.detach(), **{"return": J.detach()}, return_mean=J.detach().mean())
+
+
 def _masked(active: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
     return active.to(p.dtype).view(*active.shape, *[1] * (p.dim() - active.dim()))
 
@@ -136,23 +180,15 @@ class MAML(PolicyGradientMeta):
         super().__init__(policy, inner, meta_batch_size=meta_batch_size, gamma=gamma, baseline=baseline,
                          alpha=alpha, meta_optimizer=meta_optimizer, normalize_advantages=normalize_advantages)
         self.gamma, self.baseline, self.normalize_advantages = float(gamma), baseline, bool(normalize_advantages)
+        self.dice = DiceObjective(self.loss, self.gamma, baseline, self.normalize_advantages)
 
     def inner_objective(self, source, theta: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
         """(per-task value ``[B]`` whose derivatives estimate those of J_i, detached diagnostics).
 
-        Sampled: the DiCE surrogate on a fresh batch D ~ π(·; θ_i). Exact: J_i(θ_i) itself.
+        Sampled: the DiCE surrogate on a fresh batch D ~ π(·; θ_i). Exact: J_i(θ_i) itself (:class:`DiceObjective`
+        through ``source.estimate``).
         """
-        if is_exact(source):
-            J = source.expected_return(theta)
-            return J, TensorDict(objective=J.detach(), **{"return": J.detach()}, return_mean=J.detach().mean())
-        batch = source.sample(theta)
-        reward, valid = self.loss.rewards(batch)            # zero after each trajectory's first done
-        value = dice_surrogate(self.loss.log_prob(batch, theta), reward, self.gamma, self.baseline, valid=valid,
-                               observation=self.loss.observation(batch), normalize=self.normalize_advantages)
-        ret = discounted_reward_to_go(reward, self.gamma)[..., 0].mean(-1)
-        diag = TensorDict(objective=value.detach(), **{"return": ret}, return_mean=ret.mean(),
-                          batch_size=[])
-        return value, diag
+        return source.estimate(self.dice, theta)
 
     def adapt_differentiably(self, source, w: TensorDictBase, steps: int | None = None,
                              create_graph: bool = True) -> tuple[TensorDictBase, AdaptationResult]:
@@ -172,10 +208,8 @@ class MAML(PolicyGradientMeta):
             grads = torch.autograd.grad(value.sum(), leaves, create_graph=create_graph)
             gnorm = per_task_norm([g.detach() for g in grads], 1)
             history.append(diag.set("grad_norm", gnorm))
-            if not bool(torch.isfinite(gnorm).all()):      # a NaN norm is not "converged": stop, naming the cause
-                raise NonFiniteError(self.inner._diverged(step, gnorm, w))
-            active = active & (gnorm > self.inner.nu)
-            if not active.any():
+            any_active, _ = self.inner.stop_rule(step, gnorm, active, w)   # the solver's ν rule and NaN check
+            if not any_active:
                 break
             nxt = TensorDict(batch_size=[B])
             for k, p, g in zip(keys, leaves, grads):

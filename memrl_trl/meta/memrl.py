@@ -6,7 +6,12 @@ At every iteration t, for a batch of B tasks i ~ p:
 where λ(θ̃_i - w) estimates ∇V_i(w), the gradient of the Moreau envelope V_i. The meta-gradient is first
 order: nothing from the inner steps is kept for the outer update, so memory does not grow with K.
 With ``meta_optimizer`` set, -mean_i λ(θ̃_i - w) is handed to that optimizer as w's gradient instead
-(SGD with lr α is step 8 exactly).
+(SGD with lr α is step 8 exactly). Step 8 is the meta-step every algorithm shares,
+:meth:`~memrl_trl.meta.MetaAlgorithm.apply_direction`, along the direction mean_i λ(θ̃_i - w).
+
+Step 6's objective is :class:`~memrl_trl.objectives.MoreauProximalLoss`, read through the objective source
+(:mod:`memrl_trl.adaptation.source`): F̃_i from a fresh batch with a trajectory sampler, the exact
+F_i = J_i - λ/2‖θ - w‖² with an exact oracle (``exact=true``).
 """
 
 from __future__ import annotations
@@ -17,14 +22,14 @@ import torch
 from tensordict import TensorDictBase
 
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
-from memrl_trl.exact.oracle import is_exact
-from memrl_trl.meta.base import MetaAlgorithm, MetaStep
+from memrl_trl.meta.base import MetaAlgorithm, MetaStep, adaptation_metrics
 from memrl_trl.objectives.moreau import MoreauProximalLoss, envelope_gradient
 
 __all__ = ["MEMRL"]
 
 
 def _norm(td: TensorDictBase) -> float:
+    # Σ v² per leaf, as MEMRL has always logged train/meta_grad_norm; td_norm (Σ ‖v‖²) rounds differently.
     return float(torch.sqrt(sum(v.pow(2).sum() for v in td.values(True, True))))
 
 
@@ -68,46 +73,29 @@ class MEMRL(MetaAlgorithm):
         self.loss = MoreauProximalLoss(policy, lam=lam, gamma=gamma, baseline=baseline, entropy_coeff=entropy_coeff,
                                        gae_lambda=gae_lambda, normalize_advantages=normalize_advantages)
         self.inner, self.lam, self.alpha = inner, float(lam), float(alpha)
-        if meta_optimizer is not None:
-            self.meta_optimizer = meta_optimizer(list(self.w.values(True, True)), lr=self.alpha)
+        self.init_meta_optimizer(meta_optimizer)
 
     @property
     def w(self) -> TensorDictBase:
         return self.loss.actor_network_params
 
-    def adapt(self, sampler, steps: int | None = None) -> AdaptationResult:
-        """Step 6 for every task set in ``sampler``: θ̃_i ≈ argmax F̃_i(·; w), all tasks at once."""
+    def adapt(self, sampler, steps: int | None = None,
+              on_iterate: Callable[[TensorDictBase], None] | None = None) -> AdaptationResult:
+        """Step 6 for every task set in ``sampler``: θ̃_i ≈ argmax F̃_i(·; w), all tasks at once (sampled F̃_i, or
+        the exact F_i from an exact oracle; ``on_iterate``: see :meth:`~memrl_trl.meta.MetaAlgorithm.adapt`)."""
         w = self.w.data.expand(sampler.num_tasks)
-        if is_exact(sampler):   # exact=true: the exact J_i in place of the sampled estimator (eq. 8-9)
-            if self.loss.entropy_coeff:
-                raise ValueError("algo.entropy_coeff is a bonus on sampled states and has no exact "
-                                 "counterpart here; set algo.entropy_coeff=0 with exact=true.")
-            return self.inner.solve(w, lambda theta: sampler.proximal_objective(theta, w, self.lam), steps=steps)
-        return self.inner.solve(w, lambda theta: self.loss(sampler.sample(theta), params=theta, anchor=w),
-                                steps=steps)
+        return self.inner.solve(w, lambda theta: sampler.estimate(self.loss, theta, anchor=w), steps=steps,
+                                on_iterate=on_iterate)
 
     @torch.no_grad()
     def meta_update(self, theta_tilde: TensorDictBase) -> TensorDictBase:
         """Step 8: w ← w + α · mean_i λ(θ̃_i - w) = (1 - αλ) w + (αλ/B) Σ_i θ̃_i. Returns the meta-gradient."""
         meta_grad = envelope_gradient(theta_tilde, self.w.data, self.lam).mean(0)
-        if self.meta_optimizer is None:
-            for p, g in zip(self.w.values(True, True), meta_grad.values(True, True)):
-                p.add_(g, alpha=self.alpha)
-        else:
-            for p, g in zip(self.w.values(True, True), meta_grad.values(True, True)):
-                p.grad = -g
-            with torch.enable_grad():
-                self.meta_optimizer.step()
-            self.meta_optimizer.zero_grad(set_to_none=True)
+        self.apply_direction(meta_grad)
         return meta_grad
 
     def step(self, sampler) -> MetaStep:
         result = self.adapt(sampler)
         meta_grad = self.meta_update(result.theta)
-        metrics = {
-            "train/pre_adaptation_return": float(result.history["return"][0].mean()),
-            "train/inner_steps": float(result.steps.float().mean()),
-            "train/inner_grad_norm": float(result.grad_norm.mean()),
-            "train/meta_grad_norm": _norm(meta_grad),
-        }
+        metrics = {**adaptation_metrics(result), "train/meta_grad_norm": _norm(meta_grad)}
         return MetaStep(adaptation=result, meta_gradient=meta_grad, metrics=metrics)

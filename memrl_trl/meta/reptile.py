@@ -16,7 +16,7 @@ from collections.abc import Callable
 import torch
 
 from memrl_trl.adaptation.proximal import ProximalAscent
-from memrl_trl.meta.base import MetaStep
+from memrl_trl.meta.base import MetaStep, adaptation_metrics
 from memrl_trl.meta.common import PolicyGradientMeta, td_norm
 
 __all__ = ["Reptile"]
@@ -59,10 +59,5 @@ class Reptile(PolicyGradientMeta):
         result = self.adapt(sampler)
         direction = result.theta.mean(0) - self.w.data
         self.apply_direction(direction)
-        metrics = {
-            "train/pre_adaptation_return": float(result.history["return"][0].mean()),
-            "train/inner_steps": float(result.steps.float().mean()),
-            "train/inner_grad_norm": float(result.grad_norm.mean()),
-            "train/meta_grad_norm": td_norm(direction),
-        }
+        metrics = {**adaptation_metrics(result), "train/meta_grad_norm": td_norm(direction)}
         return MetaStep(adaptation=result, meta_gradient=direction, metrics=metrics)

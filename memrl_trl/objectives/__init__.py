@@ -14,6 +14,7 @@ from memrl_trl.objectives.policy_gradient import (
     baseline_values,
     discounted_reward_to_go,
     distribution_class,
+    exact_objective,
     masked_rewards,
     policy_gradient_surrogate,
     policy_gradient_weights,
@@ -22,6 +23,6 @@ from memrl_trl.objectives.policy_gradient import (
 )
 
 __all__ = ["BASELINES", "MoreauProximalLoss", "PolicyGradientLoss", "advantage_normalization", "baseline_values",
-           "discounted_reward_to_go", "distribution_class", "envelope_gradient", "gae_advantages",
+           "discounted_reward_to_go", "distribution_class", "envelope_gradient", "exact_objective", "gae_advantages",
            "linear_baseline_features", "linear_feature_values", "masked_rewards", "policy_gradient_surrogate",
            "policy_gradient_weights", "returns_to_go", "sampled_return", "squared_distance", "valid_mask"]

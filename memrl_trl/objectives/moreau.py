@@ -110,7 +110,21 @@ class MoreauProximalLoss(PolicyGradientLoss):
         if anchor is None:
             raise ValueError("MoreauProximalLoss needs the anchor w: call loss(batch, params=theta, anchor=w).")
         params = self.actor_network_params if params is None else params
-        out = super().forward(tensordict, params)
+        return self._add_proximal(super().forward(tensordict, params), params, anchor)
+
+    def exact(self, J: torch.Tensor, params: TensorDictBase | None = None,
+              anchor: TensorDictBase | None = None) -> TensorDictBase:
+        """The exact inner objective of MEMRL, -F_i(θ_i) = -J_i(θ_i) + λ/2‖θ_i - w‖², for the exact J_i ``[*T]``
+        (differentiable in ``params``): :meth:`PolicyGradientLoss.exact` plus the same proximal terms as
+        :meth:`forward`. This is the loss's exact entry point in the objective-source protocol
+        (:mod:`memrl_trl.adaptation.source`)."""
+        if anchor is None:
+            raise ValueError("MoreauProximalLoss needs the anchor w: call loss.exact(J, params=theta, anchor=w).")
+        params = self.actor_network_params if params is None else params
+        return self._add_proximal(super().exact(J, params), params, anchor)
+
+    def _add_proximal(self, out: TensorDictBase, params: TensorDictBase, anchor: TensorDictBase) -> TensorDictBase:
+        """``loss_proximal`` = Σ_i λ/2‖θ_i - w‖² and ``proximal`` (per task, detached), added to ``out``."""
         prox = 0.5 * self.lam * squared_distance(params, anchor)
         out.set("loss_proximal", prox.sum())
         out.set("proximal", prox.detach())

@@ -52,8 +52,8 @@ from torchrl.objectives import LossModule
 from memrl_trl.objectives.baselines import gae_advantages, linear_feature_values, returns_to_go
 
 __all__ = ["BASELINES", "PolicyGradientLoss", "advantage_normalization", "baseline_values",
-           "discounted_reward_to_go", "distribution_class", "masked_rewards", "policy_gradient_surrogate",
-           "policy_gradient_weights", "sampled_return", "valid_mask"]
+           "discounted_reward_to_go", "distribution_class", "exact_objective", "masked_rewards",
+           "policy_gradient_surrogate", "policy_gradient_weights", "sampled_return", "valid_mask"]
 
 BASELINES = ("none", "leave_one_out", "linear")
 
@@ -267,6 +267,17 @@ def _entropy_kind(cls: type | None) -> str | None:
     return "none"
 
 
+def exact_objective(J: torch.Tensor) -> TensorDict:
+    """:class:`PolicyGradientLoss`'s output for the exact per-task returns J_i ``[*T]``: ``loss_objective`` =
+    -Σ_i J_i (differentiable), ``objective`` and ``return`` (J_i, detached) and ``return_mean``."""
+    return TensorDict(
+        loss_objective=-J.sum(),
+        objective=J.detach(),
+        **{"return": J.detach()},
+        return_mean=J.detach().mean(),
+    )
+
+
 class PolicyGradientLoss(LossModule):
     """``-J̃_i`` summed over tasks, from a ``[*T, D, H]`` batch of trajectories (eq. 8-9).
 
@@ -298,6 +309,8 @@ class PolicyGradientLoss(LossModule):
     Forward returns ``loss_objective`` (the scalar to minimise) and detached diagnostics: ``objective``
     (per-task surrogate values), ``return`` (per-task sampled discounted return, mean over D) and
     ``return_mean``. ``forward(td, params=theta)`` evaluates task-stacked parameters ``theta`` ``[*T]``.
+    :meth:`exact` gives the same output from the exact J_i instead of a batch, so the loss is an objective of
+    the objective-source protocol (:mod:`memrl_trl.adaptation.source`).
     """
 
     @dataclass
@@ -406,6 +419,18 @@ class PolicyGradientLoss(LossModule):
             raise KeyError(f"observation key {key!r} (read by the linear baseline) not found in the batch; set it with "
                            f"loss.set_keys(observation=...).")
         return tensordict.get(key)
+
+    def exact(self, J: torch.Tensor, params: TensorDictBase | None = None) -> TensorDictBase:
+        """The output of :meth:`forward` with the exact J_i(θ_i) ``[*T]`` in place of the sampled surrogate:
+        ``loss_objective`` = -Σ_i J_i (its gradient is the exact -∇J_i in slice i of θ), ``objective`` and
+        ``return`` (both J_i, detached) and ``return_mean`` (:func:`exact_objective`).
+
+        ``params`` is unused: J already depends on it. The entropy bonus is measured on sampled states and has no
+        exact counterpart here, so a loss with ``entropy_coeff`` > 0 refuses."""
+        if self.entropy_coeff:
+            raise ValueError("algo.entropy_coeff is a bonus on sampled states and has no exact counterpart here; "
+                             "set algo.entropy_coeff=0 with exact=true.")
+        return exact_objective(J)
 
     def forward(self, tensordict: TensorDictBase, params: TensorDictBase | None = None) -> TensorDictBase:
         if tensordict.ndim < 2:

@@ -12,14 +12,14 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from memrl_trl.adaptation import ProximalAscent, TrajectorySampler
+from memrl_trl.adaptation import ProximalAscent, SampledSource, TrajectorySampler
 from memrl_trl.envs import GridNavigationEnv
 from memrl_trl.meta import MEMRL
 from memrl_trl.modules import make_policy
 from tests.helpers import RecordingSampler
 
 
-class _Replay:
+class _Replay(SampledSource):
     """Task i's slices of recorded batches, handed out in order (the per-task loop's 'sampler')."""
 
     num_tasks = 1

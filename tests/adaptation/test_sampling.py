@@ -19,7 +19,7 @@ def test_each_batch_is_one_fresh_episode_per_sub_env(paper_goals):
     for _ in range(2):
         batch = sampler.sample()
         assert batch.batch_size == torch.Size([3, 5, 6])
-        assert batch["step_count"][..., 0, 0].eq(0).all()
+        assert batch["elapsed_steps"][..., 0, 0].eq(0).all()
         assert batch["observation"][..., 0, :].eq(0).all()
         assert batch["next", "done"][..., -1, 0].all()
     sampler.close()

@@ -2,10 +2,14 @@
 
 import math
 
+import pytest
 import torch
 
 from benchmarks.cheetah_sampling import ACT, OBS, Raw, _policy
 from tests.helpers import run_quick_benchmark
+
+#: runs whole trainings, scripts or notebooks: the `slow` tier (make test; make test-fast skips it)
+pytestmark = pytest.mark.slow
 
 
 def test_raw_loop_drives_the_simulator_with_the_pipeline_policys_actions():

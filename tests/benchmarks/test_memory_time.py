@@ -1,4 +1,9 @@
+import pytest
+
 from tests.helpers import run_quick_benchmark
+
+#: runs whole trainings, scripts or notebooks: the `slow` tier (make test; make test-fast skips it)
+pytestmark = pytest.mark.slow
 
 ALGOS = {"memrl", "maml", "fomaml", "reptile", "multitask"}
 

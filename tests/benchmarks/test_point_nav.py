@@ -10,6 +10,9 @@ from memrl_trl.meta import MEMRL
 from memrl_trl.modules.gaussian import make_gaussian_policy
 from tests.helpers import run_quick_benchmark
 
+#: runs whole trainings, scripts or notebooks: the `slow` tier (make test; make test-fast skips it)
+pytestmark = pytest.mark.slow
+
 # small steps keep the parameters in a sane range over a few iterations; the benchmark's own values diverge
 HYPER = dict(beta=0.002, lam=1.5, alpha=0.5, gamma=0.99)
 B, D, H, K = 3, 4, 10, 2

@@ -1,5 +1,6 @@
 """The throughput benchmark compares like with like: both reference loops run the project's algorithm."""
 
+import pytest
 import torch
 
 from benchmarks.loops import PerTaskGymLoop, PureTorchMEMRL, as_tensordict, policy_params
@@ -8,6 +9,9 @@ from memrl_trl.envs import ACTIONS, GridNavigationEnv
 from memrl_trl.meta import MEMRL
 from memrl_trl.modules import make_policy
 from tests.helpers import RecordingSampler, run_quick_benchmark
+
+#: runs whole trainings, scripts or notebooks: the `slow` tier (make test; make test-fast skips it)
+pytestmark = pytest.mark.slow
 
 HYPER = dict(beta=0.05, lam=2.0, alpha=0.1, gamma=0.99)
 

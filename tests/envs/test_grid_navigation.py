@@ -61,14 +61,14 @@ def test_fixed_horizon_truncates_at_H_and_never_terminates():
     done = r["next", "done"].squeeze(-1)
     assert not done[..., :-1].any() and done[..., -1].all()
     assert not r["next", "terminated"].any()
-    assert r["step_count"][..., 0, 0].eq(0).all()
+    assert r["elapsed_steps"][..., 0, 0].eq(0).all()
 
 
 def test_goals_survive_auto_resets(paper_goals):
     env = GridNavigationEnv(num_tasks=3, num_trajectories=4, horizon=5, start="uniform", goals=paper_goals, seed=1)
     r = env.rollout(3 * 5, break_when_any_done=False)   # three episodes, auto-reset twice
     assert torch.equal(r["task", "goal"], paper_goals[:, None, None].expand(3, 4, 15, 2))
-    assert r["step_count"][..., 5, 0].eq(0).all()       # the second episode really started over
+    assert r["elapsed_steps"][..., 5, 0].eq(0).all()       # the second episode really started over
 
 
 def test_goals_survive_partial_resets(paper_goals):

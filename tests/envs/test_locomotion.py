@@ -196,7 +196,7 @@ def test_ant_termination_resets_only_the_ended_sub_envs_and_the_estimator_masks_
     b, d, h = (int(i) for i in terminated.nonzero()[0])
     assert batch["next", "observation"][b, d, h, 0] > 0.75 or batch["next", "observation"][b, d, h, 0] < 0.2
     if h + 1 < 30:                                                     # the next step starts a fresh episode
-        assert int(batch["step_count"][b, d, h + 1]) == 0
+        assert int(batch["elapsed_steps"][b, d, h + 1]) == 0
         assert 0.65 <= float(batch["observation"][b, d, h + 1, 0]) <= 0.85      # the torso's z at reset
     mask = valid_mask(batch["next", "done"].squeeze(-1))
     assert mask[b, d, : h + 1].all() and not mask[b, d, h + 1:].any()

@@ -13,7 +13,7 @@ import torch
 from tensordict import TensorDict
 
 from memrl_trl.envs.metaworld import MetaWorldTaskSampler, import_metaworld
-from memrl_trl.evaluation import episode_successes
+from memrl_trl.evaluators import episode_successes
 from tests.helpers import compose_cfg
 
 needs_metaworld = pytest.mark.skipif(importlib.util.find_spec("metaworld") is None,
@@ -82,6 +82,7 @@ def test_a_mujoco_meta_world_cannot_run_on_names_the_pin(monkeypatch):
 
 
 # ---- the env -----------------------------------------------------------------------------------------------------
+@pytest.mark.slow
 @needs_metaworld
 def test_each_sub_env_runs_the_benchmark_task_of_its_row():
     from memrl_trl.envs.metaworld import ml1_benchmark
@@ -207,6 +208,7 @@ def test_invalid_settings_say_what_to_change(kwargs, match):
         MetaWorldML1Env(num_tasks=1, num_trajectories=1, **kwargs)
 
 
+@pytest.mark.slow
 @needs_metaworld
 def test_a_tiny_run_reports_success_rates(tmp_path):
     from memrl_trl.trainer import train

@@ -64,7 +64,7 @@ def test_truncated_exactly_at_H_and_never_terminated_by_default():
     done = r["next", "done"].squeeze(-1)
     assert not done[..., :-1].any() and done[..., -1].all()
     assert torch.equal(r["next", "truncated"], r["next", "done"]) and not r["next", "terminated"].any()
-    assert r["step_count"][..., :, 0].tolist() == [[list(range(H))] * 3] * 2
+    assert r["elapsed_steps"][..., :, 0].tolist() == [[list(range(H))] * 3] * 2
     # a policy that always heads to the goal at full speed ends its episode there without terminating
     td = env.reset()
     for h in range(H):
@@ -140,8 +140,8 @@ def _check_goals_survive_early_ends(r, T):
         assert not term[i, 1:].any()
         for t in (ends[:-1] if ends[-1] == T - 1 else ends):
             assert r["observation"][i, 0, t + 1].tolist() == [0.0, 0.0]
-            assert r["step_count"][i, 0, t + 1].item() == 0
-    assert r["step_count"][:, 1:, -1].eq(T - 1).all()      # the others never reset
+            assert r["elapsed_steps"][i, 0, t + 1].item() == 0
+    assert r["elapsed_steps"][:, 1:, -1].eq(T - 1).all()      # the others never reset
 
 
 def test_goals_and_start_survive_partial_resets_in_rollout():

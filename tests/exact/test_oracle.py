@@ -4,7 +4,7 @@ from tensordict import TensorDict
 
 from memrl_trl.adaptation import ProximalAscent, TrajectorySampler
 from memrl_trl.envs import GridNavigationEnv
-from memrl_trl.exact import ExactOracle, TabularGrid, is_exact
+from memrl_trl.exact import ExactOracle, TabularGrid
 from memrl_trl.meta import MEMRL
 from memrl_trl.modules import make_policy, stack_params
 
@@ -95,7 +95,7 @@ def test_wrapped_sampler_receives_the_goals_and_gives_sampled_diagnostics():
     env = GridNavigationEnv(num_tasks=2, num_trajectories=3, horizon=5, seed=0)
     actor = make_policy(hidden=8, seed=0)
     oracle = ExactOracle(TabularGrid.from_env(env, gamma=0.99), actor, TrajectorySampler(env, actor))
-    assert is_exact(oracle) and oracle.num_tasks == 2
+    assert oracle.num_tasks == 2
     oracle.set_tasks(GOALS)
     torch.testing.assert_close(env.get_task()["goal"], GOALS)
     batch = oracle.sample()

@@ -29,21 +29,30 @@ def _check_contract(summary, algo, cfg, iterations=3):
         assert task["normalized_meta_return"] == pytest.approx(task["meta_return"] / j_star, rel=1e-5)
 
 
-@pytest.mark.parametrize("algo", ALGOS)
-def test_train_py_runs_every_algorithm(tmp_path, algo):
-    run = tmp_path / algo
-    proc = subprocess.run([sys.executable, "train.py", f"algo={algo}", *TINY, "logger=none", f"hydra.run.dir={run}"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+@pytest.mark.slow
+def test_train_py_runs_every_algorithm(tmp_path):
+    """One `train.py -m algo=...` sweep over every algorithm (one interpreter start instead of five)."""
+    proc = subprocess.run([sys.executable, "train.py", "-m", f"algo={','.join(ALGOS)}", *TINY, "logger=none",
+                           f"hydra.sweep.dir={tmp_path}"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    cfg = OmegaConf.load(run / ".hydra" / "config.yaml")
-    _check_contract(json.loads((run / "summary.json").read_text()), algo, cfg)
+    seen = []
+    for run in sorted(tmp_path.glob("*/summary.json")):
+        cfg = OmegaConf.load(run.parent / ".hydra" / "config.yaml")
+        summary = json.loads(run.read_text())
+        _check_contract(summary, summary["algo"], cfg)
+        # a multirun over a group: each job runs its option's own values (conf/algo/<algo>.yaml), not the preset's
+        option = OmegaConf.load(ROOT / "conf" / "algo" / f"{summary['algo']}.yaml")
+        assert all(cfg.algo[k] == option[k] for k in option if k != "gamma"), summary["algo"]
+        seen.append(summary["algo"])
+    assert sorted(seen) == sorted(ALGOS)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["maml", "memrl"])
 def test_exact_oracle_runs_are_deterministic_given_the_seed(tmp_path, algo):
     cfg = compose_cfg([f"algo={algo}", "exact=true", *TINY, "logger=none"])
     parts = trainer.build(cfg)
-    assert isinstance(parts["train_sampler"], ExactOracle) and isinstance(parts["eval_sampler"], ExactOracle)
+    assert isinstance(parts.train_sampler, ExactOracle) and isinstance(parts.eval_sampler, ExactOracle)
     a = trainer.train(cfg, tmp_path / "a")
     b = trainer.train(cfg, tmp_path / "b")
     _check_contract(a, algo, cfg)

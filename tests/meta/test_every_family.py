@@ -12,6 +12,9 @@ import pytest
 from memrl_trl import trainer
 from tests.helpers import ROOT, compose_cfg
 
+#: runs whole trainings, scripts or notebooks: the `slow` tier (make test; make test-fast skips it)
+pytestmark = pytest.mark.slow
+
 ALGOS = ["memrl", "maml", "fomaml", "reptile", "multitask"]
 SMALL = ["iterations=2", "eval_interval=2", "checkpoint_interval=1", "progress=false", "logger=none",
          "evaluator.repeats=2", "inner.steps=2"]

@@ -3,7 +3,7 @@ import itertools
 import pytest
 import torch
 
-from memrl_trl.adaptation import ProximalAscent, TrajectorySampler
+from memrl_trl.adaptation import ProximalAscent, SampledSource, TrajectorySampler
 from memrl_trl.envs import GridNavigationEnv
 from memrl_trl.meta import MEMRL
 from memrl_trl.modules import make_policy, stack_params
@@ -40,7 +40,7 @@ def test_w_is_the_policys_own_parameters():
         assert p.data_ptr() == q.data_ptr()
 
 
-class _Spy:
+class _Spy(SampledSource):
     """A sampler that records, for every batch it hands out, the parameters, the global RNG state before the draw,
     and the batch itself."""
 

@@ -49,6 +49,7 @@ def test_errors_say_how_to_fix_the_input():
         _actor().module[0].module(torch.tensor([[6.0, 0.0]]))
 
 
+@pytest.mark.slow
 def test_policy_tabular_trains_sampled_and_exact(tmp_path):
     from memrl_trl.trainer import train
 

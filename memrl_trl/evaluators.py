@@ -1,5 +1,9 @@
 """Evaluators: how well a meta-policy w adapts to a set of evaluation tasks, exactly or by sampling.
 
+This module holds the classes that score an adaptation (the trainer calls them at every evaluation);
+:mod:`memrl_trl.evaluate` is the command, ``python -m memrl_trl.evaluate RUN_DIR``, that measures a saved run's
+adaptation curves with them.
+
 An evaluator adapts w to every evaluation task with the algorithm's own adaptation (for MEMRL the inner solver
 of Algorithm 1, step 6), R times independently (``repeats``: one adaptation draw misreads a task's return by up
 to 0.07 on the grid), and scores the iterates θ^0 = w, θ^1, ..., θ^K of each draw:
@@ -16,24 +20,44 @@ Both are called as ``evaluator(algo, sampler, tasks, iteration)`` and return one
 lists, ``mean`` over tasks, per-draw values under ``draws``, and the ``curve`` of returns against the inner step
 k). Draw 0 runs on the run's random stream, as evaluation always has, so a run's training is the same whatever
 R is; draws 1..R-1 run on streams forked from (seed, iteration, draw) and leave the run's stream untouched.
+The curves record the iterates θ^0 = w, θ^1, ..., θ^K through the ``on_iterate`` hook of the algorithm's
+``adapt`` (:func:`adaptation_iterates`), so the sampler or exact oracle is used as it is.
+
+Saved run configs from before this module had its name point at ``memrl_trl.evaluation.<Class>``;
+:func:`upgrade_evaluator_target` maps them here (:data:`RENAMED_TARGETS`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Callable
 
 import torch
 from tensordict import TensorDictBase
 
 from memrl_trl.envs.family import flat_task_fields, random_generators
-from memrl_trl.exact.oracle import is_exact
 from memrl_trl.objectives.policy_gradient import sampled_return, valid_mask
 from memrl_trl.stats import mean_ci95, t975
 
-__all__ = ["ExactEvaluator", "SampledEvaluator", "adaptation_iterates", "curve_points", "episode_returns",
-           "episode_successes", "isolated_stream", "record_iterates"]
+__all__ = ["RENAMED_TARGETS", "ExactEvaluator", "SampledEvaluator", "adaptation_iterates", "curve_points",
+           "episode_returns", "episode_successes", "isolated_stream", "upgrade_evaluator_target"]
+
+#: ``_target_`` paths of the evaluators in saved run configs written before this module was named ``evaluators``
+RENAMED_TARGETS = {
+    "memrl_trl.evaluation.ExactEvaluator": "memrl_trl.evaluators.ExactEvaluator",
+    "memrl_trl.evaluation.SampledEvaluator": "memrl_trl.evaluators.SampledEvaluator",
+}
+
+
+def upgrade_evaluator_target(config: dict) -> dict:
+    """A saved run config (a plain dict, as checkpoints hold it) with a renamed ``evaluator._target_``
+    (:data:`RENAMED_TARGETS`) replaced by today's path: a copy, or ``config`` itself when nothing needs renaming.
+    ``config`` is never changed in place."""
+    node = config.get("evaluator")
+    target = node.get("_target_") if isinstance(node, dict) else None
+    if target not in RENAMED_TARGETS:
+        return config
+    return {**config, "evaluator": {**node, "_target_": RENAMED_TARGETS[target]}}
 
 
 @contextlib.contextmanager
@@ -56,30 +80,6 @@ def isolated_stream(seed: int, generators: list[torch.Generator]):
 def draw_seed(seed: int, iteration: int, draw: int) -> int:
     """The seed of an extra evaluation draw, a function of (run seed, iteration, draw) only."""
     return (int(seed) * 1_000_003 + int(iteration) * 9_973 + int(draw)) % (2**62)
-
-
-@contextlib.contextmanager
-def record_iterates(source, record: Callable[[TensorDictBase], None]):
-    """Call ``record(params)`` every time an algorithm draws its objective at ``params`` from ``source``.
-
-    Every adaptation in this library evaluates its objective once per inner step, at θ^k, through
-    ``source.sample(θ^k)`` (sampled) or ``source.objective(θ^k)`` (an exact oracle), so the calls enumerate the
-    iterates θ^0 = w, θ^1, ... in order. Wrapping the bound method on the instance keeps ``source``'s type, which
-    the algorithms check.
-    """
-    name = "objective" if is_exact(source) else "sample"
-    original = getattr(source, name)
-
-    def wrapped(params=None, *args, **kwargs):
-        if params is not None:
-            record(params.detach())
-        return original(params, *args, **kwargs)
-
-    setattr(source, name, wrapped)
-    try:
-        yield
-    finally:
-        delattr(source, name)
 
 
 def episode_returns(batch: TensorDictBase, gamma: float, discounted: bool = True) -> torch.Tensor:
@@ -111,11 +111,13 @@ def episode_successes(batch: TensorDictBase) -> torch.Tensor | None:
 
 
 def adaptation_iterates(algo, sampler, steps: int | None):
-    """(θ^0, ..., θ^K', the adaptation result) of one adaptation of ``algo`` from its w on ``sampler``'s tasks."""
+    """(θ^0, ..., θ^K', the adaptation result) of one adaptation of ``algo`` from its w on ``sampler``'s tasks.
+
+    The iterates come from the ``on_iterate`` hook of ``algo.adapt`` (copies of every θ^k at which the
+    adaptation evaluated its objective), then θ̃ itself; a solve that stopped early (the ν rule) gives fewer.
+    """
     seen: list[TensorDictBase] = []
-    # clone: inner solvers update θ in place, so the recorded tensors would all end up as the last iterate
-    with record_iterates(sampler, lambda p: seen.append(p.clone())):
-        result = algo.adapt(sampler, steps=steps)
+    result = algo.adapt(sampler, steps=steps, on_iterate=seen.append)
     K = algo.inner.steps if steps is None else int(steps)
     points = seen[:K] + [result.theta]
     return points, result

@@ -1,0 +1,148 @@
+"""Meta-train a policy from the command line: ``memrl-train [overrides]``, ``python -m memrl_trl [overrides]``, or
+in a checkout of the repository ``python train.py [overrides]`` (all three run :func:`main`); a sweep with ``-m``,
+e.g. ``memrl-train -m algo.lam=0.5,1,2``.
+
+The configs are :data:`CONFIG_DIR`: the repository's top-level ``conf/`` in a checkout or an editable install, and
+the copy of it that the wheel ships as the package ``memrl_trl.conf`` after ``pip install``. Groups and presets of
+your own come in with ``--config-dir DIR``, a folder laid out like ``conf/`` (e.g. ``examples/conf``).
+
+Exit codes: 0 done; 2 refused input (a config value out of range, a logger whose package is not installed, a
+checkpoint that is corrupt, foreign or does not fit the config, a run dir in use by another run); 3 the run diverged
+(a NaN or Inf; the checkpoint keeps the last finite iteration); 130 / 143 interrupted by SIGINT / SIGTERM (the last
+complete iteration is saved: run the same command again to resume). Set HYDRA_FULL_ERROR=1 for the traceback of a
+refusal. In a sweep (``-m``) a failed job raises instead, so that Hydra runs the other jobs first and then reports it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+__all__ = ["CONFIG_DIR", "EXIT_DIVERGED", "EXIT_REFUSED", "compose_config", "config_dir", "main", "run"]
+
+log = logging.getLogger(__name__)
+
+#: the exit code of a run that was refused before it started, and of one that diverged
+EXIT_REFUSED, EXIT_DIVERGED = 2, 3
+
+
+def config_dir() -> Path:
+    """The folder holding ``config.yaml`` and the config groups.
+
+    ``memrl_trl/conf`` when it exists (a wheel install: pyproject.toml ships the repository's ``conf/`` there), else
+    the ``conf/`` beside the package (a checkout or an editable install, where ``conf/`` stays at the repository's
+    top level).
+    """
+    package = Path(__file__).resolve().parent
+    packaged = package / "conf"
+    return packaged if (packaged / "config.yaml").is_file() else package.parent / "conf"
+
+
+#: the configs :func:`main` composes (see :func:`config_dir`)
+CONFIG_DIR = config_dir()
+
+
+def compose_config(*overrides: str, config_dir: str | os.PathLike | None = None) -> DictConfig:
+    """The run config that ``memrl-train *overrides`` (or ``python train.py *overrides``) would run, for a notebook or
+    a script: pass it to :func:`memrl_trl.trainer.train`.
+
+    Args:
+        overrides: Hydra overrides as on the command line, e.g. ``"experiment=paper"``, ``"inner=adam"``,
+            ``"algo.lam=1"``.
+        config_dir: a folder laid out like ``conf/`` with groups of your own, searched before the packaged configs
+            (what ``--config-dir`` does on the command line).
+
+    Example:
+        >>> from memrl_trl.cli import compose_config
+        >>> cfg = compose_config("experiment=paper", "inner=adam")
+        >>> (cfg.inner.steps, cfg.inner.beta, cfg.algo.lam)
+        (8, 0.05, 2.0)
+    """
+    from hydra import compose, initialize_config_dir
+
+    extra = [] if config_dir is None else [f"hydra.searchpath=[file://{Path(config_dir).resolve()}]"]
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        return compose(config_name="config", overrides=[*extra, *overrides])
+
+
+def _multirun() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    return HydraConfig.get().mode == RunMode.MULTIRUN
+
+
+@hydra.main(config_path=str(CONFIG_DIR), config_name="config", version_base="1.3")
+def run(cfg: DictConfig) -> float:
+    """Hydra's task function: one run of :func:`memrl_trl.trainer.train` on the composed ``cfg``.
+
+    Returns the evaluator's headline metric (mean over tasks) so that Hydra sweepers (e.g. Optuna) can optimise it.
+    Called without arguments it parses ``sys.argv`` as Hydra does; :func:`main` is the entry point to call.
+    """
+    # imported here, not at the top, so that importing the CLI (e.g. to read CONFIG_DIR) stays light
+    from hydra.core.hydra_config import HydraConfig
+
+    from memrl_trl.rundir import RunDirBusy
+    from memrl_trl.trainer import train
+    from memrl_trl.validation import NonFiniteError
+
+    try:
+        summary = train(cfg)
+    except KeyboardInterrupt as err:          # RunInterrupted: SIGINT or SIGTERM, after saving
+        raise SystemExit(getattr(err, "exit_code", 130)) from None
+    except (ValueError, ImportError, RunDirBusy, NonFiniteError) as err:   # ImportError: a logger's package
+        # In a sweep, Hydra runs the other jobs first and then reports this one; a single run says why and exits.
+        if _multirun() or os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        log.error("%s", err)
+        raise SystemExit(EXIT_DIVERGED if isinstance(err, NonFiniteError) else EXIT_REFUSED) from None
+    if not _multirun():
+        out = Path(HydraConfig.get().runtime.output_dir)
+        log.info("run dir %s: figures in %s, summary in %s", out, out / "figures", out / "summary.json")
+    return summary[summary["headline_metric"]]
+
+
+#: the Hydra launcher plugin behind each launcher option (conf/hydra/launcher/ and the plugins' own names)
+LAUNCHER_PLUGINS = {
+    **dict.fromkeys(("local_parallel", "joblib"), ("hydra_plugins.hydra_joblib_launcher", "hydra-joblib-launcher")),
+    **dict.fromkeys(("slurm", "slurm_local", "submitit_slurm", "submitit_local"),
+                    ("hydra_plugins.hydra_submitit_launcher", "hydra-submitit-launcher")),
+}
+
+
+def _check_launcher(args: list[str]) -> None:
+    """Refuse ``hydra/launcher=X`` when X's plugin is missing, naming the extra (Hydra itself says only that it
+    could not load the config)."""
+    import importlib.util
+
+    for arg in args:
+        key, _, option = arg.lstrip("+").partition("=")
+        if key == "hydra/launcher" and option in LAUNCHER_PLUGINS:
+            module, package = LAUNCHER_PLUGINS[option]
+            if importlib.util.find_spec(module) is None:
+                raise SystemExit(f"hydra/launcher={option} needs the Hydra plugin {package}, which is not installed: "
+                                 f'pip install "memrl-trl[launchers]" (or pip install {package}).')
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``): Hydra overrides and flags, as for ``train.py``.
+
+    Exits with the codes of the module docstring; returns None when the run (or sweep) is done, so that the
+    ``memrl-train`` console script exits with 0.
+    """
+    if not (CONFIG_DIR / "config.yaml").is_file():
+        raise SystemExit(f"memrl-train: no config.yaml in {CONFIG_DIR}; the package was installed without its "
+                         "configs. Reinstall it (pip install memrl-trl, or pip install -e . in a checkout).")
+    args = list(sys.argv[1:] if argv is None else argv)
+    _check_launcher(args)
+    saved = sys.argv
+    sys.argv = [saved[0] if saved else "memrl-train", *args]      # Hydra reads its command line from sys.argv
+    try:
+        run()
+    finally:
+        sys.argv = saved
