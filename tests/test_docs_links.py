@@ -25,7 +25,7 @@ PATH = re.compile(rf"(?<![\w./<{{$-])((?:{'|'.join(TOP)})/[\w./*-]*\.(?:{'|'.joi
 #: a markdown link target: ](target) or ](target "title")
 LINK = re.compile(r"\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
 TOP_FILES = re.compile(r"(?<![\w./-])(README\.md|LICENSE|pyproject\.toml|setup\.py|train\.py|Makefile)(?![\w.]*/)")
-#: a bare markdown file name (``DESIGN.md``): in the library's sources it must be a file of the repository too
+#: a bare markdown file name (``NOTES.md``): in the library's sources it must be a file of the repository too
 BARE_MD = re.compile(r"(?<![\w./-])([\w-]+\.md)\b")
 
 MARKDOWN = sorted([ROOT / "README.md", *(ROOT / "docs").rglob("*.md")])

@@ -7,12 +7,8 @@ r = -‖s' - g‖₂, truncation at step H, and optional termination when both c
 ``gymnasium.make("memrl_trl/PointNavigation-v0", goal=(0.3, -0.2))``, its vector envs, or TorchRL's ``GymEnv``.
 Tests check that its transitions are the batched env's.
 
-``import memrl_trl`` registers the id. ``gymnasium.make`` wraps the env (``OrderEnforcing``,
-``PassiveEnvChecker``; ``TimeLimit`` too when ``max_episode_steps`` is given), and gymnasium 1.x wrappers forward
-no custom method: reach the task verbs through ``env.unwrapped.set_task(goal)`` or
-``env.get_wrapper_attr("set_task")(goal)``. In a vector env, ``venv.call("set_task", goal)`` gives every copy the
-same task, and ``venv.envs[i].unwrapped.set_task(goal_i)`` one copy its own (``SyncVectorEnv``). The new task
-applies from the next step on.
+``import memrl_trl`` registers the id. gymnasium's wrappers forward no custom method, so a task is set through
+``env.unwrapped.set_task(goal)``; vector envs and the other ways are in docs/task_families.md ("Gymnasium ids").
 """
 
 from __future__ import annotations
