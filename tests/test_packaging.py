@@ -50,11 +50,12 @@ def _env() -> dict:
     return env
 
 
-def _check(cmd: list, cwd: Path, timeout: float = 300) -> str:
+def _check(cmd: list, cwd: Path, timeout: float = 300, stderr: bool = False) -> str:
+    """Run ``cmd``; its stdout (what the tests parse), plus its stderr (warnings, logs) with ``stderr=True``."""
     proc = subprocess.run([str(c) for c in cmd], cwd=cwd, env=_env(), capture_output=True, text=True,
                           timeout=timeout)
     assert proc.returncode == 0, f"{cmd} exited with {proc.returncode}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
-    return proc.stdout + proc.stderr
+    return proc.stdout + proc.stderr if stderr else proc.stdout
 
 
 def _venv(path: Path, wheel: Path) -> Path:
@@ -117,7 +118,7 @@ def test_fresh_venv_runs_an_experiment_with_the_packaged_configs(venv, tmp_path,
 
     run = tmp_path / "run"
     cmd = [venv / "bin" / "memrl-train"] if how == "memrl-train" else [py, "-m", "memrl_trl"]
-    out = _check([*cmd, *SMALL, f"hydra.run.dir={run}"], cwd=cwd)
+    out = _check([*cmd, *SMALL, f"hydra.run.dir={run}"], cwd=cwd, stderr=True)
     summary = json.loads((run / "summary.json").read_text())
     assert summary["iterations"] == 1 and 0.0 <= summary[summary["headline_metric"]] <= 1.0
     assert (run / "figures" / "learning_curve.png").stat().st_size > 0
