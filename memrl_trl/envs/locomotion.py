@@ -41,21 +41,13 @@ from torchrl.envs import EnvBase
 from memrl_trl.envs.family import validate_tasks
 
 __all__ = ["ANT_DIR_ID", "CHEETAH_DIR_ID", "CHEETAH_VEL_ID", "AntDirEnv", "HalfCheetahDirEnv", "HalfCheetahVelEnv",
-           "MujocoTaskEnv", "register"]
+           "MujocoTaskEnv"]
 
 log = logging.getLogger(__name__)
 
 CHEETAH_VEL_ID = "memrl_trl/HalfCheetahVel-v0"
 CHEETAH_DIR_ID = "memrl_trl/HalfCheetahDir-v0"
 ANT_DIR_ID = "memrl_trl/AntDir-v0"
-
-
-def register() -> None:
-    """Register the gymnasium ids (idempotent; ``import memrl_trl`` has registered them, see ``memrl_trl.GYM_IDS``)."""
-    for env_id, cls in ((CHEETAH_VEL_ID, "HalfCheetahVelGymEnv"), (CHEETAH_DIR_ID, "HalfCheetahDirGymEnv"),
-                        (ANT_DIR_ID, "AntDirGymEnv")):
-        if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point=f"memrl_trl.envs.gym_locomotion:{cls}", max_episode_steps=1000)
 
 
 def quiet_mujoco() -> None:
@@ -126,8 +118,7 @@ class MujocoTaskEnv(EnvBase):
         super().__init__(device=device, batch_size=torch.Size([B, D]))
         self.action_scale = float(action_scale)
         self.env_kwargs = dict(env_kwargs)
-        quiet_mujoco()
-        register()
+        quiet_mujoco()              # the gymnasium ids are registered by `import memrl_trl` (GYM_IDS)
         self._vec = gymnasium.vector.SyncVectorEnv([self._make_sub_env] * (B * D),
                                                    autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED)
         self._sims = [e.unwrapped for e in self._vec.envs]
