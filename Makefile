@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-train: $(STAMP)   ## the paper experiment on defaults; pass overrides as ARGS="algo.lam=1 iterations=50"
+train: $(STAMP)   ## the default run (experiment=tuned, the paper's grid); overrides as ARGS="experiment=paper iterations=50"
 	$(PY) train.py $(ARGS)
 
 test: $(STAMP)    ## the whole suite, learning-sanity checks included
