@@ -65,6 +65,7 @@ from tensordict import TensorDict  # noqa: E402
 
 from benchmarks import throughput  # noqa: E402
 from memrl_trl.adaptation.sampling import TrajectorySampler  # noqa: E402
+from memrl_trl.cli import compose_config  # noqa: E402
 from memrl_trl.envs.locomotion import HalfCheetahVelEnv, quiet_mujoco  # noqa: E402
 from memrl_trl.modules.gaussian import make_gaussian_policy  # noqa: E402
 
@@ -224,20 +225,13 @@ def time_size(B: int, D: int, H: int, repeats: int) -> dict:
     return out
 
 
-def _compose(overrides: list[str]):
-    from hydra import compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose(config_name="config", overrides=list(overrides))
-
-
 def time_meta_iteration(extra: list[str], repeats: int) -> dict:
     """Median wall time of ``algo.step(train_sampler)`` at ``experiment=cheetah_vel`` (+ ``extra`` overrides),
     each repeat from the same w (and meta-optimizer state), after one warm-up."""
     from memrl_trl.trainer import build
 
     overrides = ["experiment=cheetah_vel", "progress=false", *extra]
-    cfg = _compose(overrides)
+    cfg = compose_config(*overrides)
     parts = build(cfg)
     torch.set_num_threads(1)                          # build() applies cfg.num_threads; keep the benchmark's
     algo, sampler, env = parts.algo, parts.train_sampler, parts.train_env

@@ -38,11 +38,10 @@ def _single_thread() -> None:
 
 
 def compose(overrides: list[str]):
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
+    """The run config of ``python train.py *overrides`` (:func:`memrl_trl.compose_config`)."""
+    from memrl_trl import compose_config
 
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return hydra_compose(config_name="config", overrides=list(overrides))
+    return compose_config(*overrides)
 
 
 def _train_one(args: tuple[list[str], str]) -> dict:

@@ -85,8 +85,6 @@ def run(cfg: DictConfig) -> float:
     Called without arguments it parses ``sys.argv`` as Hydra does; :func:`main` is the entry point to call.
     """
     # imported here, not at the top, so that importing the CLI (e.g. to read CONFIG_DIR) stays light
-    from hydra.core.hydra_config import HydraConfig
-
     from memrl_trl.rundir import RunDirBusy
     from memrl_trl.trainer import train
     from memrl_trl.validation import NonFiniteError
@@ -101,9 +99,6 @@ def run(cfg: DictConfig) -> float:
             raise
         log.error("%s", err)
         raise SystemExit(EXIT_DIVERGED if isinstance(err, NonFiniteError) else EXIT_REFUSED) from None
-    if not _multirun():
-        out = Path(HydraConfig.get().runtime.output_dir)
-        log.info("run dir %s: figures in %s, summary in %s", out, out / "figures", out / "summary.json")
     return summary[summary["headline_metric"]]
 
 

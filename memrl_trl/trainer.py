@@ -649,9 +649,10 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
     summary = _summary(run, wall_time)
     write_json(out / "summary.json", summary, indent=2)
     write_json(out / "eval_history.json", run.history)
-    log.info("%s %.3f (before adaptation %.3f) after %d iterations in %.1fs; run dir %s", evaluator.headline,
-             summary[summary["headline_metric"]], summary[evaluator.headline.replace("adapted", "meta") + "_mean"],
-             run.iteration, wall_time, out)
+    log.info("%s %.3f (before adaptation %.3f) after %d iterations in %.1fs; run dir %s: figures in %s, summary in %s",
+             evaluator.headline, summary[summary["headline_metric"]],
+             summary[evaluator.headline.replace("adapted", "meta") + "_mean"], run.iteration, wall_time, out,
+             figures, out / "summary.json")
     return summary
 
 

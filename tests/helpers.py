@@ -3,9 +3,8 @@
 import math
 from pathlib import Path
 
-from hydra import compose, initialize_config_dir
-
 from memrl_trl.adaptation.source import SampledSource
+from memrl_trl.cli import compose_config
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
@@ -23,8 +22,7 @@ TINY = [
 
 def compose_cfg(overrides=()):
     """The project's config for ``overrides`` on top of the paper's grid (unless they name another preset)."""
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config", overrides=[PAPER, *overrides])
+    return compose_config(PAPER, *overrides)
 
 
 class RecordingSampler(SampledSource):

@@ -5,16 +5,15 @@ values are read from the option files themselves, not from the composed config."
 
 import pytest
 import yaml
-from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from memrl_trl.cli import compose_config
 from tests.helpers import CONF
 
 
 def raw(*overrides):
     """The config exactly as ``python train.py *overrides`` composes it (no test defaults added)."""
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config", overrides=list(overrides))
+    return compose_config(*overrides)
 
 
 def option(group: str, name: str) -> dict:

@@ -67,29 +67,27 @@ def _check_jobs(sweep_dir: Path, target: str, launcher_pid: int) -> list[int]:
     return pids
 
 
-@needs_joblib
 @pytest.mark.slow
-def test_local_parallel_sweep_runs_each_job_in_a_worker_process(tmp_path):
-    pid = _sweep("local_parallel", tmp_path)
-    pids = _check_jobs(tmp_path, "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher", pid)
-    # n_jobs=2 and two jobs of seconds each: each worker takes one job (one worker would run them one after another)
+@pytest.mark.parametrize(("launcher", "target"), [
+    pytest.param("local_parallel", "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher",
+                 marks=needs_joblib, id="local_parallel"),
+    pytest.param("slurm_local", "hydra_plugins.hydra_submitit_launcher.submitit_launcher.LocalLauncher",
+                 marks=needs_submitit, id="slurm_local"),
+])
+def test_a_sweep_runs_each_job_in_its_own_process(tmp_path, launcher, target):
+    pid = _sweep(launcher, tmp_path)
+    pids = _check_jobs(tmp_path, target, pid)
+    # two jobs of seconds each: joblib's n_jobs=2 gives each worker one job (one worker would run them one after
+    # another), submitit starts one process per job
     assert len(set(pids)) == 2, pids
-
-
-@needs_submitit
-@pytest.mark.slow
-def test_slurm_local_sweep_runs_each_job_as_a_submitit_process(tmp_path):
-    pid = _sweep("slurm_local", tmp_path)
-    pids = _check_jobs(tmp_path, "hydra_plugins.hydra_submitit_launcher.submitit_launcher.LocalLauncher", pid)
-    assert len(set(pids)) == 2, pids
-    # submitit's own record of each job: its log folder under the sweep dir, named by the job id
-    assert len([d for d in (tmp_path / ".submitit").iterdir() if list(d.glob("*_result.pkl"))]) == 2
+    if launcher == "slurm_local":
+        # submitit's own record of each job: its log folder under the sweep dir, named by the job id
+        assert len([d for d in (tmp_path / ".submitit").iterdir() if list(d.glob("*_result.pkl"))]) == 2
 
 
 def _launcher_cfg(name: str, *overrides: str):
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=[f"hydra/launcher={name}", "hydra.job.name=train",
-                                                       *overrides], return_hydra_config=True)
+        cfg = compose(config_name="config", overrides=[f"hydra/launcher={name}", *overrides], return_hydra_config=True)
     return cfg.hydra
 
 
