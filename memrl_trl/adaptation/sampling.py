@@ -7,6 +7,10 @@ policy. ``backend="direct"`` runs the same env dynamics and the same policy netw
 plain tensors and builds the TensorDict once per batch; it skips the per-step TensorDict bookkeeping of
 ``EnvBase.step``, ``step_mdp`` and ``ProbabilisticActor`` (about 0.25 ms per step on a 2-core CPU, most of
 the time of one meta-iteration at the paper's size; ``benchmarks/throughput.py``).
+
+With ``streams`` (a :class:`~memrl_trl.streams.TaskStreams`, which the trainer always gives its training
+sampler), every batch is drawn inside :func:`memrl_trl.streams.active`: task i's actions and resets come from task
+slot i's stream, in both backends, so a task's trajectories are the same whichever tasks are sampled beside it.
 """
 
 from __future__ import annotations
@@ -16,10 +20,10 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModule
 from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType
-from torchrl.modules import IndependentNormal
 
+from memrl_trl import streams as task_streams
 from memrl_trl.adaptation.source import SampledSource
-from memrl_trl.modules.distributions import InverseCDFCategorical
+from memrl_trl.modules.distributions import InverseCDFCategorical, StreamNormal, normal_sample
 
 __all__ = ["BACKENDS", "TrajectorySampler"]
 
@@ -71,12 +75,17 @@ class TrajectorySampler(SampledSource):
         policy: the TorchRL policy whose parameters ``theta`` replaces.
         backend: ``"collector"`` or ``"direct"`` (see the module docstring): the same batches, the second
             without the per-step TensorDict machinery.
+        streams: per-task random streams with one slot per task of ``env`` (:mod:`memrl_trl.streams`), active
+            around every batch; their owner calls ``streams.begin(...)`` to key them. ``None``: torch's generators.
     """
 
-    def __init__(self, env, policy, backend: str = "collector"):
+    def __init__(self, env, policy, backend: str = "collector", streams: task_streams.TaskStreams | None = None):
         if backend not in BACKENDS:
             raise ValueError(f"sampler backend must be one of {BACKENDS}; got {backend!r}.")
-        self.env, self.policy, self.backend = env, policy, backend
+        if streams is not None and streams.num_slots != env.batch_size[0]:
+            raise ValueError(f"the sampler's task streams have {streams.num_slots} slots but its env runs "
+                             f"{env.batch_size[0]} tasks; give one stream slot per task.")
+        self.env, self.policy, self.backend, self.streams = env, policy, backend, streams
         self.collector = None
         if backend == "direct":
             (self._net, self._obs_key, self._out_keys, self._dist_args, self._dist_cls,
@@ -85,7 +94,7 @@ class TrajectorySampler(SampledSource):
             plain = not self._dist_kwargs
             if plain and self._dist_cls is InverseCDFCategorical and list(self._dist_args) == ["logits"]:
                 self._draw = self._draw_logits
-            elif plain and self._dist_cls is IndependentNormal and set(self._dist_args) == {"loc", "scale"}:
+            elif plain and self._dist_cls is StreamNormal and set(self._dist_args) == {"loc", "scale"}:
                 self._draw = self._draw_normal
             else:
                 self._draw = self._draw_generic
@@ -118,10 +127,11 @@ class TrajectorySampler(SampledSource):
     def sample(self, params: TensorDictBase | None = None) -> TensorDictBase:
         """A ``[B, D, H]`` batch of trajectories from π(·; θ_i) on task i (``params`` ``[B]`` or shared)."""
         draw = self._batches.__next__ if self.collector is not None else self._rollout
-        if params is None:
-            return draw()
-        with params.detach().to_module(self.policy, preserve_module_state=False):
-            return draw()
+        with task_streams.active(self.streams):
+            if params is None:
+                return draw()
+            with params.detach().to_module(self.policy, preserve_module_state=False):
+                return draw()
 
 
     def _rollout(self) -> TensorDictBase:
@@ -201,11 +211,9 @@ class TrajectorySampler(SampledSource):
         return InverseCDFCategorical.sample_logits(outputs[0])
 
     def _draw_normal(self, outputs: tuple[torch.Tensor, ...]) -> torch.Tensor:
-        """``IndependentNormal(loc, scale).sample()`` without building the object: the same ``torch.normal`` draw
-        (about 50 µs a step less at 20 × 20 sub-envs)."""
-        loc, scale = outputs[self._dist_args["loc"]], outputs[self._dist_args["scale"]]
-        shape = torch.broadcast_shapes(loc.shape, scale.shape)
-        return torch.normal(loc.detach().expand(shape), scale.detach().expand(shape))
+        """``StreamNormal(loc, scale).sample()`` without building the object: the same draw
+        (:func:`~memrl_trl.modules.distributions.normal_sample`; about 50 µs a step less at 20 × 20 sub-envs)."""
+        return normal_sample(outputs[self._dist_args["loc"]], outputs[self._dist_args["scale"]])
 
     def _draw_generic(self, outputs: tuple[torch.Tensor, ...]) -> torch.Tensor:
         """a ~ π(·|s) from the policy's own distribution class (its sample(), as under RANDOM exploration)."""

@@ -21,7 +21,9 @@ this module is the contract in code, and the only place the trainer learns about
 * ``_reset`` returns every key for the full batch (TorchRL zero-fills the keys a partial reset leaves out,
   which would silently overwrite task parameters).
 * Randomness: the global torch generator and/or the env's own ``torch.Generator`` at ``env.rng``; both are
-  checkpointed (and forked for extra evaluation draws), so resume is exact.
+  checkpointed (and forked for extra evaluation draws), so resume is exact. To be split-invariant (the same
+  trajectories for a task whichever process runs it, :mod:`memrl_trl.streams`), a reset draws from
+  ``memrl_trl.streams.current()`` when that is not ``None``: ``[num_tasks, ...]`` numbers, row i for task i.
 
 **Optional** hooks, reached only through the env (the trainer never imports a family):
 

@@ -26,6 +26,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from memrl_trl import streams as task_streams
 from memrl_trl.envs.family import as_tasks
 
 __all__ = ["ACTIONS", "ACTION_NAMES", "GridNavigationEnv", "check_goals"]
@@ -181,8 +182,13 @@ class GridNavigationEnv(EnvBase):
             self.rng.manual_seed(seed)
 
     def _draw_starts(self) -> torch.Tensor:
-        """Start cells ``[*batch, 2]`` on the CPU generator (the only randomness of a reset)."""
-        return torch.randint(-self.size, self.size + 1, (*self.batch_size, 2), generator=self.rng)
+        """Start cells ``[*batch, 2]`` (the only randomness of a reset): from the active task streams, task i's from
+        its own (:mod:`memrl_trl.streams`), or else from the env's CPU generator."""
+        streams = task_streams.current()
+        if streams is None:
+            return torch.randint(-self.size, self.size + 1, (*self.batch_size, 2), generator=self.rng)
+        streams.check_shape(self.batch_size, "a start cell")
+        return streams.integers(-self.size, self.size + 1, (*self.batch_size[1:], 2))
 
     def advance_reset_rng(self) -> None:
         """Consume the env's generator exactly as one reset does, without building its tensordict.

@@ -19,7 +19,9 @@ Choices, and how they differ from the peers (MAML, ProMP, pytorch-maml-rl):
   The control cost is on what the simulator received.
 * Observations are not normalised (as the peers); they are float32 copies of gymnasium's float64.
 * Randomness: every reset seeds each reset sub-env from the env's own generator ``env.rng``, so the checkpointed
-  ``torch.Generator`` holds all of the env's randomness and a resumed run continues bit-identically.
+  ``torch.Generator`` holds all of the env's randomness and a resumed run continues bit-identically; inside a
+  task-streams block (the trainer's training batches, :mod:`memrl_trl.streams`) task i's sub-envs take their
+  seeds from task slot i's stream instead.
 * Episodes last at most ``horizon`` steps (100 by default, as the peers); Ant-Dir's healthy termination ends
   some earlier, and the estimator masks the steps after it.
 """
@@ -38,6 +40,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from memrl_trl import streams as task_streams
 from memrl_trl.envs.family import validate_tasks
 
 __all__ = ["ANT_DIR_ID", "CHEETAH_DIR_ID", "CHEETAH_VEL_ID", "AntDirEnv", "HalfCheetahDirEnv", "HalfCheetahVelEnv",
@@ -220,7 +223,12 @@ class MujocoTaskEnv(EnvBase):
             mask = np.ones(B * D, dtype=bool)
         # one seed per sub-env, drawn for all of them whatever the mask, so the stream does not depend on which
         # sub-envs terminated; each reset sub-env gets its task first (gymnasium's reset then draws its noise)
-        seeds = torch.randint(2**31 - 1, (B * D,), generator=self.rng).tolist()
+        streams = task_streams.current()
+        if streams is None:
+            seeds = torch.randint(2**31 - 1, (B * D,), generator=self.rng).tolist()
+        else:   # task i's seeds from its own stream, which only the tasks with a sub-env to reset advance
+            rows = torch.from_numpy(mask).view(B, D).any(1)
+            seeds = streams.integers(0, 2**31 - 1, (D,), rows=rows).reshape(B * D).tolist()
         for k, v in self._tasks.items():
             self._sub_env_tasks[k][mask] = np.repeat(v.reshape(B).double().numpy(), D)[mask]
         for i in np.flatnonzero(mask):

@@ -14,6 +14,12 @@ distribution with
 
 It subclasses ``Categorical``, so ``log_prob``, ``entropy``, ``mode`` and every TorchRL consumer behave as
 before; only the arithmetic of normalising and sampling changes.
+
+**Task streams.** Inside a :func:`memrl_trl.streams.active` block, every distribution here draws its random
+numbers from the active per-task streams (row i of the batch from task slot i's stream) instead of torch's
+generator, so that a task's actions do not depend on the other tasks sampled beside it (:mod:`memrl_trl.streams`).
+:class:`StreamNormal` and :class:`StreamTanhNormal` are TorchRL's ``IndependentNormal`` and ``TanhNormal`` with
+that one change; outside such a block all three sample exactly as their parents do.
 """
 
 from __future__ import annotations
@@ -21,8 +27,11 @@ from __future__ import annotations
 import torch
 from torch.distributions import Categorical
 from torch.distributions.utils import lazy_property
+from torchrl.modules import IndependentNormal, TanhNormal
 
-__all__ = ["InverseCDFCategorical", "normalize_logits"]
+from memrl_trl import streams as task_streams
+
+__all__ = ["InverseCDFCategorical", "StreamNormal", "StreamTanhNormal", "normal_sample", "normalize_logits"]
 
 
 def normalize_logits(logits: torch.Tensor) -> torch.Tensor:
@@ -41,7 +50,8 @@ class InverseCDFCategorical(Categorical):
         validate_args: as for torch distributions; ``None`` keeps torch's default.
 
     Sampling draws exactly one ``torch.rand`` of shape ``[*sample_shape, *batch_shape, 1]`` per call from the
-    default generator (of the logits' device), so a seeded run is reproducible.
+    default generator (of the logits' device), so a seeded run is reproducible; inside a task-streams block the
+    same uniforms come from the active streams instead (see the module docstring).
 
     >>> d = InverseCDFCategorical(logits=torch.tensor([0.0, 0.0, 10.0]))
     >>> int(d.sample())
@@ -103,6 +113,60 @@ class InverseCDFCategorical(Categorical):
 
 def _invert_cdf(cdf: torch.Tensor, sample_shape: torch.Size | tuple = ()) -> torch.Tensor:
     """#{k : F_k ≤ u·F_n} for u ~ U[0, 1): index k with probability (F_k - F_{k-1}) / F_n."""
-    u = torch.rand((*sample_shape, *cdf.shape[:-1], 1), dtype=cdf.dtype, device=cdf.device).mul_(cdf[..., -1:])
+    shape = (*sample_shape, *cdf.shape[:-1], 1)
+    streams = task_streams.current()
+    if streams is None:
+        u = torch.rand(shape, dtype=cdf.dtype, device=cdf.device)
+    else:
+        streams.check_shape(shape, "a categorical action")
+        u = streams.uniform(shape[1:], cdf.dtype, cdf.device)
+    u.mul_(cdf[..., -1:])
     # u < F_n, so the count is at most n - 1; the clamp only guards float rounding.
     return (cdf <= u).sum(-1).clamp_max_(cdf.shape[-1] - 1)
+
+
+def normal_sample(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """A draw of N(loc, scale²) (broadcast shapes), without gradients: ``loc + ε·scale`` with ε from the active task
+    streams, or ``torch.normal(loc, scale)`` outside a task-streams block. The direct sampler and
+    :class:`StreamNormal` both draw with it, so the two sampler backends agree."""
+    loc, scale = loc.detach(), scale.detach()
+    shape = torch.broadcast_shapes(loc.shape, scale.shape)
+    streams = task_streams.current()
+    if streams is None:
+        return torch.normal(loc.expand(shape), scale.expand(shape))
+    streams.check_shape(shape, "a Gaussian action")
+    return loc + streams.normal(shape[1:], loc.dtype, loc.device) * scale
+
+
+class StreamNormal(IndependentNormal):
+    """TorchRL's ``IndependentNormal`` that draws from the active task streams (:func:`normal_sample`).
+
+    Sampling is without a path gradient (the policy-gradient estimator needs none); outside a task-streams block
+    it is ``torch.normal(loc, scale)``, the same draw as the parent's ``sample()``.
+    """
+
+    has_rsample = False      # the ProbabilisticActor then calls sample(), the draw below
+
+    def sample(self, sample_shape: torch.Size | tuple = ()) -> torch.Tensor:
+        if tuple(sample_shape):
+            return super().sample(sample_shape)
+        return normal_sample(self.base_dist.loc, self.base_dist.scale)
+
+
+class StreamTanhNormal(TanhNormal):
+    """TorchRL's ``TanhNormal`` whose pre-tanh Normal draw comes from the active task streams
+    (:func:`normal_sample`); outside a task-streams block it samples as the parent does."""
+
+    def sample(self, sample_shape: torch.Size | tuple = ()) -> torch.Tensor:
+        if tuple(sample_shape) or task_streams.current() is None:
+            return super().sample(sample_shape)
+        normal = self.base_dist.base_dist          # Independent(Normal(loc, scale))
+        x = normal_sample(normal.loc, normal.scale)
+        for transform in self.transforms:
+            x = transform(x)
+        return x
+
+    def rsample(self, sample_shape: torch.Size | tuple = ()) -> torch.Tensor:
+        if tuple(sample_shape) or task_streams.current() is None:
+            return super().rsample(sample_shape)
+        return self.sample(sample_shape)

@@ -25,9 +25,9 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torch.nn.parameter import is_lazy
-from torchrl.modules import IndependentNormal, ProbabilisticActor, TanhNormal
+from torchrl.modules import ProbabilisticActor, TanhNormal
 
-from memrl_trl.modules.distributions import InverseCDFCategorical
+from memrl_trl.modules.distributions import InverseCDFCategorical, StreamNormal, StreamTanhNormal
 
 __all__ = ["ACTOR_DISTRIBUTIONS", "TaskVmap", "make_actor"]
 
@@ -157,8 +157,8 @@ class TaskVmap(nn.Module):
 #: distributions of :func:`make_actor` by name: (class, the network's output keys)
 ACTOR_DISTRIBUTIONS: dict[str, tuple[type, list[str]]] = {
     "categorical": (InverseCDFCategorical, ["logits"]),
-    "normal": (IndependentNormal, ["loc", "scale"]),
-    "tanh_normal": (TanhNormal, ["loc", "scale"]),
+    "normal": (StreamNormal, ["loc", "scale"]),
+    "tanh_normal": (StreamTanhNormal, ["loc", "scale"]),
 }
 
 
@@ -229,11 +229,12 @@ def make_actor(net: nn.Module, distribution: str | type = "categorical",
             tensordict.nn.AddStateIndependentNormalScale(2))``. A module instantiated by Hydra, or a Hydra
             node with ``_target_`` that builds one.
         distribution: ``"categorical"`` (:class:`~memrl_trl.modules.distributions.InverseCDFCategorical` over
-            ``"logits"``); ``"normal"`` (``torchrl.modules.IndependentNormal`` over ``"loc"``/``"scale"``:
-            log-prob and entropy summed over the action dim, entropy analytic; its defaults
-            ``tanh_loc=False`` keep ``loc`` as the network gives it, and the env clips the action if it must);
-            ``"tanh_normal"`` (``torchrl.modules.TanhNormal``, a Normal squashed into
-            ``[action_low, action_high]``); or a distribution class (or its dotted path), built as
+            ``"logits"``); ``"normal"`` (:class:`~memrl_trl.modules.distributions.StreamNormal`, TorchRL's
+            ``IndependentNormal`` drawing from the task streams, over ``"loc"``/``"scale"``: log-prob and
+            entropy summed over the action dim, entropy analytic; its defaults ``tanh_loc=False`` keep ``loc`` as
+            the network gives it, and the env clips the action if it must); ``"tanh_normal"``
+            (:class:`~memrl_trl.modules.distributions.StreamTanhNormal`, TorchRL's ``TanhNormal``, a Normal
+            squashed into ``[action_low, action_high]``); or a distribution class (or its dotted path), built as
             ``cls(**{key: output}, **distribution_kwargs)``.
         in_keys: the keys the network reads.
         out_keys: the keys of the network's outputs, in the order it returns them; defaults to ``["logits"]``

@@ -8,7 +8,7 @@ from tensordict.nn import AddStateIndependentNormalScale
 from torch import nn
 from torchrl.modules import IndependentNormal, ProbabilisticActor, TanhNormal
 
-from memrl_trl.modules.distributions import InverseCDFCategorical
+from memrl_trl.modules.distributions import InverseCDFCategorical, StreamNormal, StreamTanhNormal
 from memrl_trl.modules.functional import TaskVmap, make_actor
 from memrl_trl.modules.policy import PolicyNetwork, make_policy, stack_params
 
@@ -155,7 +155,8 @@ def test_layernorm_net_with_stacked_params_equals_the_loop_over_tasks():
 def test_state_independent_scale_net_as_normal_actor_with_stacked_params():
     seq = nn.Sequential(nn.Linear(2, 64), nn.Tanh(), nn.Linear(64, 2), AddStateIndependentNormalScale(2))
     actor = make_actor(seq, distribution="normal")
-    assert actor.module[1].distribution_class is IndependentNormal
+    assert actor.module[1].distribution_class is StreamNormal  # TorchRL's, drawing from the task streams
+    assert issubclass(StreamNormal, IndependentNormal)
     theta = perturbed(actor)
     obs = torch.randn(B, 4, 6, 2)
     # without TaskVmap the stacked scale [B, 2] cannot be expanded to loc [B, 4, 6, 2]
@@ -253,7 +254,8 @@ def test_distribution_errors_name_the_options_and_the_fix():
 def test_tanh_normal_actor_samples_inside_per_dim_bounds():
     seq = nn.Sequential(nn.Linear(2, 2), AddStateIndependentNormalScale(2, init_value=1.0))
     actor = make_actor(seq, distribution="tanh_normal", action_low=[-1.0, 0.0], action_high=[1.0, 0.5])
-    assert actor.module[1].distribution_class is TanhNormal
+    assert actor.module[1].distribution_class is StreamTanhNormal
+    assert issubclass(StreamTanhNormal, TanhNormal)
     theta = perturbed(actor)
     td = TensorDict(observation=3 * torch.randn(B, 200, 2), batch_size=[B, 200])
     with theta.to_module(actor, preserve_module_state=False):

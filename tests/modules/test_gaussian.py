@@ -8,6 +8,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import IndependentNormal, TanhNormal
 
+from memrl_trl.modules.distributions import StreamNormal, StreamTanhNormal
 from memrl_trl.modules.gaussian import GaussianPolicyNetwork, make_gaussian_policy
 from memrl_trl.modules.policy import stack_params
 
@@ -42,7 +43,8 @@ def test_init_std_sets_the_initial_scale_everywhere():
 
 def test_normal_actor_log_prob_is_the_sum_over_action_dims_and_entropy_is_analytic():
     actor = make_gaussian_policy(obs_dim=2, action_dim=A, hidden=8, init_std=0.7, seed=0)
-    assert actor.module[1].distribution_class is IndependentNormal
+    assert actor.module[1].distribution_class is StreamNormal  # TorchRL's, drawing from the task streams
+    assert issubclass(StreamNormal, IndependentNormal)
     obs, action = torch.randn(4, 6, 2), 2 * torch.randn(4, 6, A)
     td = TensorDict(observation=obs, action=action, batch_size=[4, 6])
     dist = actor.get_dist(td)
@@ -123,7 +125,8 @@ def test_seed_reproduces_the_weights_and_leaves_the_global_generator_alone():
 def test_tanh_normal_samples_lie_inside_the_bounds():
     actor = make_gaussian_policy(obs_dim=2, action_dim=A, action_low=[-1.0, 0.0], action_high=[1.0, 0.5],
                                  init_std=3.0, distribution="tanh_normal", seed=0)
-    assert actor.module[1].distribution_class is TanhNormal
+    assert actor.module[1].distribution_class is StreamTanhNormal
+    assert issubclass(StreamTanhNormal, TanhNormal)
     theta = perturbed(actor, scale=1.0)
     td = TensorDict(observation=5 * torch.randn(B, 500, 2), batch_size=[B, 500])
     with theta.to_module(actor, preserve_module_state=False), set_exploration_type(ExplorationType.RANDOM):
