@@ -136,5 +136,6 @@ class PureTorchPointMEMRL:
             self.inner_step(theta, w, *self.rollout(theta))
         with torch.no_grad():
             for p, t in zip(self.w, theta):
-                p.add_(((t - p) * self.lam).mean(0), alpha=self.alpha)
+                # the mean over tasks as the project takes it: a float64 sum, one division, one rounding
+                p.add_(((t - p) * self.lam).double().sum(0).div(self.B).to(p.dtype), alpha=self.alpha)
         return [t.detach() for t in theta]

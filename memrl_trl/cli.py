@@ -6,10 +6,15 @@ The configs are :data:`CONFIG_DIR`: the repository's top-level ``conf/`` in a ch
 the copy of it that the wheel ships as the package ``memrl_trl.conf`` after ``pip install``. Groups and presets of
 your own come in with ``--config-dir DIR``, a folder laid out like ``conf/`` (e.g. ``examples/conf``).
 
+Several processes: ``torchrun --nproc_per_node=N train.py [overrides]`` splits every meta-batch's tasks across N
+processes (:mod:`memrl_trl.distributed`). Rank 0 writes the run directory; the other ranks get no directory of
+their own and log only warnings and errors, to stdout, prefixed with their rank.
+
 Exit codes: 0 done; 2 refused input (a config value out of range, a logger whose package is not installed, a
 checkpoint that is corrupt, foreign or does not fit the config, a run dir in use by another run); 3 the run diverged
 (a NaN or Inf; the checkpoint keeps the last finite iteration); 130 / 143 interrupted by SIGINT / SIGTERM (the last
-complete iteration is saved: run the same command again to resume). Set HYDRA_FULL_ERROR=1 for the traceback of a
+complete iteration is saved: run the same command again to resume); 4 another process of a torchrun job died (rank 0
+saved the last complete iteration: run the same command again to resume). Set HYDRA_FULL_ERROR=1 for the traceback of a
 refusal. In a sweep (``-m``) a failed job raises instead, so that Hydra runs the other jobs first and then reports it.
 """
 
@@ -27,8 +32,9 @@ __all__ = ["CONFIG_DIR", "EXIT_DIVERGED", "EXIT_REFUSED", "compose_config", "con
 
 log = logging.getLogger(__name__)
 
-#: the exit code of a run that was refused before it started, and of one that diverged
-EXIT_REFUSED, EXIT_DIVERGED = 2, 3
+#: the exit codes of a run that was refused before it started, of one that diverged, and of a process of a torchrun
+#: job whose peers were lost
+EXIT_REFUSED, EXIT_DIVERGED, EXIT_LOST = 2, 3, 4
 
 
 def config_dir() -> Path:
@@ -85,6 +91,7 @@ def run(cfg: DictConfig) -> float:
     Called without arguments it parses ``sys.argv`` as Hydra does; :func:`main` is the entry point to call.
     """
     # imported here, not at the top, so that importing the CLI (e.g. to read CONFIG_DIR) stays light
+    from memrl_trl.distributed import ProcessGroupLost
     from memrl_trl.rundir import RunDirBusy
     from memrl_trl.trainer import train
     from memrl_trl.validation import NonFiniteError
@@ -93,6 +100,9 @@ def run(cfg: DictConfig) -> float:
         summary = train(cfg)
     except KeyboardInterrupt as err:          # RunInterrupted: SIGINT or SIGTERM, after saving
         raise SystemExit(getattr(err, "exit_code", 130)) from None
+    except ProcessGroupLost as err:
+        log.error("%s", err)
+        raise SystemExit(EXIT_LOST) from None
     except (ValueError, ImportError, RunDirBusy, NonFiniteError) as err:   # ImportError: a logger's package
         # In a sweep, Hydra runs the other jobs first and then reports this one; a single run says why and exits.
         if _multirun() or os.environ.get("HYDRA_FULL_ERROR") == "1":
@@ -124,6 +134,25 @@ def _check_launcher(args: list[str]) -> None:
                                  f'pip install "memrl-trl[launchers]" (or pip install {package}).')
 
 
+def _process_args(args: list[str]) -> list[str]:
+    """The command line of this process of a torchrun job: rank 0's as given; the other ranks' with no run directory
+    or log file of their own (``hydra.run.dir=.``, no ``.hydra/``), warnings and errors only, prefixed by the rank."""
+    from memrl_trl.distributed import launched_world_size
+
+    if launched_world_size() <= 1:
+        return args
+    if any(a in ("-m", "--multirun") or a.startswith("--multirun") for a in args):
+        raise SystemExit("memrl-train: a sweep (-m) cannot run inside a torchrun job, whose processes would each run "
+                         "the whole sweep; launch one torchrun job per run, or sweep distributed runs with "
+                         "hydra/launcher=slurm and hydra.launcher.tasks_per_node=N (docs/scale_out.md).")
+    rank = int(os.environ.get("RANK", "0"))
+    if rank == 0:
+        return args
+    return [*args, "hydra.run.dir=.", "hydra.output_subdir=null", "hydra/job_logging=stdout",
+            "hydra.job_logging.root.level=WARNING",
+            f"hydra.job_logging.formatters.simple.format='[rank {rank}] %(levelname)s %(message)s'"]
+
+
 def main(argv: list[str] | None = None) -> None:
     """Run the command line ``argv`` (default ``sys.argv[1:]``): Hydra overrides and flags, as for ``train.py``.
 
@@ -135,6 +164,7 @@ def main(argv: list[str] | None = None) -> None:
                          "configs. Reinstall it (pip install memrl-trl, or pip install -e . in a checkout).")
     args = list(sys.argv[1:] if argv is None else argv)
     _check_launcher(args)
+    args = _process_args(args)
     saved = sys.argv
     sys.argv = [saved[0] if saved else "memrl-train", *args]      # Hydra reads its command line from sys.argv
     try:

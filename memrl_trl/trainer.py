@@ -25,6 +25,15 @@ What a run guarantees:
   lower; the checkpoint then holds the last finite iteration (a non-finite w is never saved). With
   ``on_nonfinite=skip`` such an iteration is dropped instead (w stays, the random streams move on), up to
   :data:`MAX_CONSECUTIVE_SKIPS` in a row.
+* Random streams: the training trajectories of task slot i at iteration t draw from a stream keyed by (seed, t,
+  slot i) alone (:mod:`memrl_trl.streams`), so no generator state carries over between iterations and a task's
+  trajectories do not depend on the tasks beside it.
+* Several processes (``torchrun --nproc_per_node=N train.py ...``, :mod:`memrl_trl.distributed`): each process
+  runs its share of every meta-batch, the meta-directions and metrics are means over the whole meta-batch
+  (all-reduced), and for the same seed the run ends with the same w as one process. Rank 0 alone evaluates and
+  writes the run directory. A process that dies ends the job: the others stop at their next collective with
+  :class:`~memrl_trl.distributed.ProcessGroupLost`, rank 0 first saving the last complete iteration, so the same
+  command resumes it (with any number of processes).
 """
 
 from __future__ import annotations
@@ -41,6 +50,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import torch
+import torch.distributed as dist
 from hydra.errors import InstantiationException
 from hydra.utils import get_method, instantiate
 from omegaconf import DictConfig, OmegaConf
@@ -49,6 +59,13 @@ from tqdm.auto import tqdm
 
 from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from memrl_trl.distributed import (
+    ProcessGroupLost,
+    TaskShard,
+    export_submitit_environment,
+    init_from_environment,
+    process_seed,
+)
 from memrl_trl.envs.family import env_facts, flat_task_fields, random_generators, task_index
 from memrl_trl.evaluators import upgrade_evaluator_target
 from memrl_trl.interrupts import RunInterrupted, Signals, SignalStop
@@ -64,6 +81,7 @@ from memrl_trl.rundir import (
     truncate_csv_logs,
     write_json,
 )
+from memrl_trl.streams import PHASES, TaskStreams
 from memrl_trl.validation import NonFiniteError, all_finite, check_run_config, describe_nonfinite
 
 if TYPE_CHECKING:
@@ -200,6 +218,10 @@ class RunComponents:
             ``exact=true`` an exact oracle wrapping one (:mod:`memrl_trl.adaptation.source`).
         eval_sampler: the same for the evaluation tasks.
         task_rng: the generator of the training meta-batches (seeded from ``cfg.seed``).
+        shard: this process's share of every meta-batch (:class:`~memrl_trl.distributed.TaskShard`; all of it
+            with one process): ``train_env`` and ``train_sampler`` run its tasks only.
+        train_streams: the per-task random streams of ``train_sampler`` (:mod:`memrl_trl.streams`), one slot per
+            task of ``shard``; the trainer keys them by (iteration, phase) before each phase's batches.
 
     The fields cannot be reassigned; the components themselves are live objects. :meth:`close` closes both
     samplers (a Collector's workers), which every user of :func:`build` must do when done.
@@ -215,6 +237,8 @@ class RunComponents:
     train_sampler: ObjectiveSource
     eval_sampler: ObjectiveSource
     task_rng: torch.Generator
+    shard: TaskShard
+    train_streams: TaskStreams
 
     def close(self) -> None:
         """Close the training and the evaluation sampler (or oracle)."""
@@ -226,7 +250,9 @@ def build(cfg: DictConfig) -> RunComponents:
     """Instantiate every component of a run from ``cfg`` (raises on bad input before anything runs).
 
     Returns a :class:`RunComponents` (``tasks``, ``eval_tasks``, ``train_env``, ``eval_env``, ``policy``,
-    ``algo``, ``evaluator``, ``train_sampler``, ``eval_sampler`` and ``task_rng``); call its ``close()`` when done.
+    ``algo``, ``evaluator``, ``train_sampler``, ``eval_sampler``, ``task_rng``, ``shard`` and ``train_streams``);
+    call its ``close()`` when done. In a process group (torchrun), the training env holds this process's share of
+    the meta-batch.
     """
     check_run_config(cfg)
     if cfg.get("num_threads"):
@@ -241,15 +267,18 @@ def build(cfg: DictConfig) -> RunComponents:
     if limit is not None and B > limit:
         raise ValueError(f"algo.meta_batch_size={B} exceeds the {limit} training tasks of the task sampler "
                          f"(tasks are drawn without replacement); set algo.meta_batch_size to a value in [1, {limit}].")
-    train_env = make_env(num_tasks=int(B), seed=cfg.seed)
+    shard = TaskShard.of_process_group(int(B))
+    train_env = make_env(num_tasks=shard.size, seed=cfg.seed)
     tasks.check(train_env)
     eval_tasks = tasks.eval_tasks()
     eval_env = make_env(num_tasks=len(eval_tasks), seed=cfg.seed + 1)
     eval_env.set_task(eval_tasks)
     policy = build_policy(cfg, train_env, cfg.seed)
     algo = _instantiate(cfg.algo)(policy=policy, inner=_instantiate(cfg.inner))
+    algo.shard = shard
     backend = cfg.get("sampler_backend", "collector")
-    train_sampler = _FiniteSampler(train_env, policy, backend=backend)
+    streams = TaskStreams(cfg.seed, shard.slots)
+    train_sampler = _FiniteSampler(train_env, policy, backend=backend, streams=streams)
     eval_sampler = _FiniteSampler(eval_env, policy, backend=backend)
     train_sampler.hint = eval_sampler.hint = _step_hint(cfg)
     if cfg.get("exact", False):
@@ -273,6 +302,8 @@ def build(cfg: DictConfig) -> RunComponents:
         train_sampler=train_sampler,
         eval_sampler=eval_sampler,
         task_rng=torch.Generator().manual_seed(cfg.seed),
+        shard=shard,
+        train_streams=streams,
     )
 
 
@@ -310,6 +341,8 @@ class _Run:
         self.cfg, self.out = cfg, out
         self.parts = build(cfg)
         self.algo = self.parts.algo
+        self.shard = self.parts.shard
+        self.writer = self.shard.is_writer          # rank 0 alone evaluates and writes the run directory
         self.iteration = 0
         self.history: list[dict] = []
         self.ckpt_path = out / "checkpoints" / "last.pt"
@@ -387,7 +420,7 @@ class _Run:
         self.skipped = list(state.get("skipped_iterations", []))
         self.wall_before = float(state.get("wall_time_s", 0.0))
         self.saved_iteration = self.iteration
-        if any(k != "iterations" for k in changes):
+        if self.writer and any(k != "iterations" for k in changes):
             log.warning("resuming %s at iteration %d with a changed config (%s); the run continues with the new "
                         "values, recorded in config_history.json", self.ckpt_path, self.iteration,
                         describe_changes({k: v for k, v in changes.items() if k != "iterations"}))
@@ -395,8 +428,11 @@ class _Run:
 
     def begin_segment(self, changes: dict | None) -> None:
         """Record this segment (a fresh start with its config, or a resume with what it changed)."""
+        if not self.writer:
+            return
         record = {"segment": len(self.config_history), "iteration": self.iteration,
-                  "started": time.strftime("%Y-%m-%d %H:%M:%S"), "host": socket.gethostname(), "pid": os.getpid()}
+                  "started": time.strftime("%Y-%m-%d %H:%M:%S"), "host": socket.gethostname(), "pid": os.getpid(),
+                  "processes": self.shard.world_size}
         try:
             from hydra.core.hydra_config import HydraConfig
 
@@ -411,6 +447,8 @@ class _Run:
         write_json(self.out / "config_history.json", self.config_history, indent=2)
 
     def save(self, state: dict | None = None) -> None:
+        if not self.writer:
+            return
         state = self.state() if state is None else state
         if not all_finite(state["algo"]["w"]):       # never replace the last good checkpoint with a diverged w
             raise NonFiniteError(f"w is not finite ({describe_nonfinite(state['algo']['w'])}); "
@@ -509,24 +547,58 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
         CheckpointError: the checkpoint to resume from is corrupt, foreign or does not fit the config.
         NonFiniteError: the run diverged (see the module docstring); the checkpoint holds the last finite state.
         RunInterrupted: SIGINT or SIGTERM (a ``KeyboardInterrupt``); the last complete iteration was saved.
+        ProcessGroupLost: (several processes) another process of the job died; rank 0 saved the last complete
+            iteration.
+
+    Launched by torchrun (``WORLD_SIZE`` > 1), every process calls ``train``: it joins the process group, runs its
+    share of the meta-batches, and returns the summary that rank 0 wrote; only rank 0 touches ``out_dir``. So does
+    every task of a submitit job (``hydra/launcher=slurm`` with several tasks), whose SLURM variables are turned
+    into torchrun's first.
     """
+    export_submitit_environment()
     check_run_config(cfg)
-    out = _output_dir(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    with RunLock(out), Signals() as signals:
-        return _train(cfg, out, signals)
+    owns_group = init_from_environment(str(cfg.get("device", "cpu")))
+    try:
+        out = _output_dir(out_dir)
+        if dist.is_initialized() and dist.get_rank() > 0:       # the other processes write nothing
+            with Signals() as signals:
+                return _train(cfg, out, signals)
+        out.mkdir(parents=True, exist_ok=True)
+        with RunLock(out), Signals() as signals:
+            return _train(cfg, out, signals)
+    finally:
+        if owns_group:
+            dist.destroy_process_group()
+
+
+def _read_checkpoint(cfg: DictConfig, path: Path, shard: TaskShard) -> dict | None:
+    """The checkpoint to resume from (``None``: start afresh), read and checked by rank 0 and handed to every
+    process, so that the other processes need not see rank 0's files (multi-node jobs); a refusal reaches all."""
+    found = None
+    if shard.is_writer and cfg.resume and path.exists():
+        try:
+            try:
+                state = load_checkpoint(path)
+            except CheckpointError as err:
+                raise CheckpointError(f"{err} {_AFRESH}") from None
+            _check_layout(state, path)
+            found = ("state", state)
+        except CheckpointError as err:
+            found = ("refused", str(err))
+    found = shard.broadcast(found)
+    if found is None:
+        return None
+    if found[0] == "refused":
+        raise CheckpointError(found[1])
+    return found[1]
 
 
 def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
-    clean_temp_files(out)
-    ckpt_path = out / "checkpoints" / "last.pt"
-    state = None
-    if cfg.resume and ckpt_path.exists():
-        try:
-            state = load_checkpoint(ckpt_path)
-        except CheckpointError as err:
-            raise CheckpointError(f"{err} {_AFRESH}") from None
-        _check_layout(state, ckpt_path)
+    shard = TaskShard.of_process_group(int(cfg.algo.meta_batch_size))
+    writer = shard.is_writer
+    if writer:
+        clean_temp_files(out)
+    state = _read_checkpoint(cfg, out / "checkpoints" / "last.pt", shard)
     run = _Run(cfg, out)
     p, algo = run.parts, run.algo
     evaluator = p.evaluator
@@ -535,23 +607,28 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
         signals.check()
         if state is not None:
             changes = run.load(state)
-            truncate_csv_logs(out / "metrics", run.iteration)
-            log.info("resumed from %s at iteration %d", run.ckpt_path, run.iteration)
+            if writer:
+                truncate_csv_logs(out / "metrics", run.iteration)
+                log.info("resumed from %s at iteration %d", run.ckpt_path, run.iteration)
         else:
             changes = None
-            archive_outputs(out)
+            if writer:
+                archive_outputs(out)
         run.begin_segment(changes)
-        logger = build_logger(cfg, out)
+        logger = build_logger(cfg, out) if writer else None
         pool = p.tasks.train_tasks          # a finite pool of training tasks (per-task logs), or None
         per_task = pool is not None and len(pool) <= MAX_PER_TASK_LOGS
-        if state is None:
+        if state is None and writer:
             log_hparams(logger, cfg)
             _log_eval(logger, evaluator, run.evaluate())
             run.save()
+        if shard.distributed and writer:
+            log.info("%d processes: each runs %s of the %d tasks of a meta-batch", shard.world_size,
+                     "about " + str(shard.size) if shard.total % shard.world_size else shard.size, shard.total)
 
         run.segment_start = time.perf_counter()
-        bar = tqdm(total=cfg.iterations, initial=run.iteration, desc=f"{algo.name}", disable=not cfg.progress,
-                   dynamic_ncols=True)
+        bar = tqdm(total=cfg.iterations, initial=run.iteration, desc=f"{algo.name}",
+                   disable=not cfg.progress or not writer, dynamic_ncols=True)
         skips = 0
         while run.iteration < cfg.iterations:
             snapshot = run.state()
@@ -559,10 +636,14 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
             t, phase = run.iteration + 1, "step"
             t0 = time.perf_counter()
             try:
-                tasks = p.tasks.sample(algo.meta_batch_size, generator=p.task_rng)
-                p.train_sampler.set_tasks(tasks)
+                if shard.rank:      # for distributions that ignore the task streams: a generator of its own
+                    torch.manual_seed(process_seed(cfg.seed, shard.rank, t))
+                tasks = p.tasks.sample(algo.meta_batch_size, generator=p.task_rng)   # the same on every process
+                p.train_sampler.set_tasks(shard.take(tasks))
+                p.train_streams.begin(t, PHASES["step"])
                 step = algo.step(p.train_sampler)
                 signals.check()
+                p.train_streams.begin(t, PHASES["post"])
                 batch = p.train_sampler.sample(step.adaptation.theta)
                 post = sampled_return(batch, cfg.gamma)
                 run.check_step(step, post)
@@ -584,10 +665,12 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
                 skips = 0
                 run.iteration = t
                 pre = step.adaptation.history["return"][0]
-                metrics = dict(step.metrics)
-                metrics["train/adapted_return"] = float(post.mean())
+                metrics = dict(step.metrics)          # means over the whole meta-batch, as the two below
+                metrics["train/adapted_return"] = shard.scalar_mean(post)
                 undiscounted = sampled_return(batch, cfg.gamma, discounted=False)
-                metrics["train/adapted_undiscounted_return"] = float(undiscounted.mean())
+                metrics["train/adapted_undiscounted_return"] = shard.scalar_mean(undiscounted)
+                if per_task:
+                    pre, post = shard.gather(pre), shard.gather(post)
                 metrics["time/iter_ms"] = 1000 * (time.perf_counter() - t0)
                 if logger is not None:
                     logger.log_metrics(metrics, step=t)
@@ -597,7 +680,7 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
                             logger.log_scalar(f"train/task_{j}/pre_adaptation_return", r0, step=t)
                             logger.log_scalar(f"train/task_{j}/adapted_return", r1, step=t)
             phase = "evaluation"
-            if t % cfg.eval_interval == 0 or t == cfg.iterations:
+            if writer and (t % cfg.eval_interval == 0 or t == cfg.iterations):
                 signals.check()             # an evaluation can be long: a signal that came meanwhile stops first
                 entry = run.evaluate()
                 _log_eval(logger, evaluator, entry)
@@ -614,13 +697,18 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
                             saved, run.ckpt_path)
                 raise
             interrupted = RunInterrupted(signals.signum, saved, run.ckpt_path)
-            log.warning("%s", interrupted)
+            if writer:
+                log.warning("%s", interrupted)
+            else:
+                log.warning("signal %d received: this process stops; rank 0 saves the run", signals.signum)
             raise interrupted from (None if isinstance(err, SignalStop) else err)
         if isinstance(err, NonFiniteError):
             t = run.iteration + 1 if phase == "step" else run.iteration
             where = f"iteration {t}" if phase == "step" else f"the evaluation at iteration {t}"
             saved = _save_last_complete(run, snapshot, signals)
-            if saved is None:
+            if not writer:
+                kept = "rank 0 keeps the last finite iteration in its checkpoint; fix the step size and run again"
+            elif saved is None:
                 kept = "nothing was saved (no iteration was complete); fix the step size and run again"
             else:
                 kept = (f"{run.ckpt_path} holds iteration {saved}, the last finite state: fix the step size and "
@@ -629,6 +717,13 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
             skip = "" if cfg.get("on_nonfinite", "stop") == "skip" or phase != "step" else \
                 ", or pass on_nonfinite=skip to drop such iterations"
             raise NonFiniteError(f"{where}: {err} The run stopped; {kept}{skip}.") from None
+        if isinstance(err, ProcessGroupLost):
+            saved = _save_last_complete(run, snapshot, signals)
+            kept = "" if not writer else \
+                " Nothing was saved." if saved is None else \
+                (f" {run.ckpt_path} holds iteration {saved}: run the same command again to resume from it (with "
+                 f"any number of processes).")
+            raise ProcessGroupLost(f"{err}{kept}") from None
         raise
     finally:
         if bar is not None:
@@ -636,6 +731,8 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
         close_logger(logger)
         p.close()
 
+    if not writer:
+        return shard.broadcast(None)          # the summary rank 0 writes below
     state = run.state()
     wall_time = state["wall_time_s"]
     run.save(state)
@@ -653,7 +750,7 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
              evaluator.headline, summary[summary["headline_metric"]],
              summary[evaluator.headline.replace("adapted", "meta") + "_mean"], run.iteration, wall_time, out,
              figures, out / "summary.json")
-    return summary
+    return shard.broadcast(summary)
 
 
 def _save_last_complete(run: _Run, snapshot: dict | None, signals: Signals) -> int | None:

@@ -89,7 +89,8 @@ def check_run_config(cfg: DictConfig) -> None:
     ``env.device`` (cpu, cuda, cuda:<i>), ``resume``, ``progress``, ``exact`` (booleans), ``on_nonfinite``
     (stop or skip), ``algo.meta_batch_size`` (an integer >= 1), ``inner.steps`` (an integer >= 1),
     ``inner.beta`` (finite, > 0), ``inner.nu`` (finite, >= 0), and every number under ``algo`` and ``inner``
-    (finite).
+    (finite). Launched as several processes (``torchrun``, ``WORLD_SIZE`` > 1): at least one task per process
+    (``algo.meta_batch_size`` >= the number of processes) and ``on_nonfinite=stop``.
 
     Raises:
         ConfigError: the first value out of range (a ``ValueError``).
@@ -127,6 +128,26 @@ def check_run_config(cfg: DictConfig) -> None:
     for name, node in (("algo", algo), ("inner", inner)):
         if isinstance(node, DictConfig):
             _finite_numbers(name, OmegaConf.to_container(node, resolve=True))
+    _check_processes(cfg)
+
+
+def _check_processes(cfg: DictConfig) -> None:
+    """What a run split across processes (torchrun) needs of its config."""
+    from memrl_trl.distributed import launched_world_size
+
+    n = launched_world_size()
+    if n <= 1:
+        return
+    algo = cfg.get("algo")
+    B = algo.get("meta_batch_size") if isinstance(algo, DictConfig) else None
+    if isinstance(B, int) and B < n:
+        raise ConfigError(f"algo.meta_batch_size={B} tasks cannot be split across the {n} processes of this job "
+                          f"(each needs at least one task); launch at most {B} processes (torchrun "
+                          f"--nproc_per_node={B}) or raise algo.meta_batch_size.")
+    if cfg.get("on_nonfinite", "stop") == "skip":
+        raise ConfigError("on_nonfinite=skip needs every process to drop the same iterations, which a run split "
+                          "across processes does not coordinate; use on_nonfinite=stop (the checkpoint then keeps "
+                          "the last finite iteration) or run one process.")
 
 
 def _finite_numbers(prefix: str, node) -> None:

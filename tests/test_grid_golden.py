@@ -1,10 +1,11 @@
-"""The grid keeps every number it had before the trainer became family-agnostic.
+"""The grid keeps its numbers: tiny runs of every algorithm give the values recorded in ``tests/data/grid_golden.json``.
 
-``tests/data/grid_golden.json`` holds, for tiny runs of every algorithm (and the direct backend, the exact oracle,
-the tuned preset, the leave-one-out baseline), the per-task summary, the evaluation history and the final w,
-recorded at commit 395aac6, the last commit before the task-family refactor, where the evaluation made one
-adaptation draw. Today's exact evaluator reproduces them with ``evaluator.repeats=1``, bit for bit; with more
-draws the training (w) is unchanged and draw 0 is the old draw.
+The file holds, for tiny runs of every algorithm (and the direct backend, the exact oracle, the tuned preset, the
+leave-one-out baseline), the per-task summary, the evaluation history and the final w, with one evaluation draw
+(``evaluator.repeats=1``); with more draws the training (w) is unchanged and draw 0 is the same draw. The values
+were first recorded before the trainer became family-agnostic and were reproduced bit for bit until the per-task
+random streams (``memrl_trl/streams.py``) changed every training trajectory; ``tests/data/regenerate_grid_golden.py``
+recorded them again then, and rewrites them whenever a change is meant to change them.
 """
 
 import json

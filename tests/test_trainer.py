@@ -175,7 +175,7 @@ def test_build_returns_the_runs_components_and_close_closes_both_samplers():
     try:
         assert [f.name for f in dataclasses.fields(parts)] == [
             "tasks", "eval_tasks", "train_env", "eval_env", "policy", "algo", "evaluator", "train_sampler",
-            "eval_sampler", "task_rng"]
+            "eval_sampler", "task_rng", "shard", "train_streams"]
         assert parts.algo.policy is parts.policy and parts.eval_env.batch_size[0] == len(parts.eval_tasks) == 3
         with pytest.raises(dataclasses.FrozenInstanceError):
             parts.algo = None

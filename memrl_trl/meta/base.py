@@ -10,6 +10,7 @@ import torch
 from tensordict import TensorDictBase
 
 from memrl_trl.adaptation.proximal import AdaptationResult
+from memrl_trl.distributed import TaskShard
 
 __all__ = ["MetaAlgorithm", "MetaStep", "adaptation_metrics"]
 
@@ -29,13 +30,15 @@ class MetaStep:
     metrics: dict[str, float] = field(default_factory=dict)
 
 
-def adaptation_metrics(result: AdaptationResult) -> dict[str, float]:
+def adaptation_metrics(result: AdaptationResult, shard: TaskShard | None = None) -> dict[str, float]:
     """The training metrics of an inner solve: ``train/pre_adaptation_return`` (the sampled return at θ⁰ = w),
-    ``train/inner_steps`` and ``train/inner_grad_norm`` (at the last point evaluated), means over the tasks."""
+    ``train/inner_steps`` and ``train/inner_grad_norm`` (at the last point evaluated), means over the tasks (of
+    the whole meta-batch when its tasks are split across processes, ``shard``)."""
+    shard = TaskShard(len(result.steps)) if shard is None else shard
     return {
-        "train/pre_adaptation_return": float(result.history["return"][0].mean()),
-        "train/inner_steps": float(result.steps.float().mean()),
-        "train/inner_grad_norm": float(result.grad_norm.mean()),
+        "train/pre_adaptation_return": shard.scalar_mean(result.history["return"][0]),
+        "train/inner_steps": shard.scalar_mean(result.steps),
+        "train/inner_grad_norm": shard.scalar_mean(result.grad_norm),
     }
 
 
@@ -48,6 +51,10 @@ class MetaAlgorithm:
     an exact oracle with ``exact=true``; algorithms read their objectives through ``sampler.estimate`` and never
     ask which one they have. Every algorithm moves w by :meth:`apply_direction`, the meta-step they share:
     w ← w + α · direction, or one step of the ``meta_optimizer`` built by :meth:`init_meta_optimizer`.
+
+    The direction is a mean over the meta-batch's tasks, taken by :meth:`task_mean` through ``shard``
+    (:class:`~memrl_trl.distributed.TaskShard`): all B tasks in one process by default; the trainer sets this
+    process's share when the tasks are split across processes, and ``sampler`` then holds only that share.
     """
 
     name = "base"
@@ -60,6 +67,12 @@ class MetaAlgorithm:
         self.policy = policy
         self.meta_batch_size = int(meta_batch_size)
         self.meta_optimizer: torch.optim.Optimizer | None = None
+        self.shard = TaskShard(self.meta_batch_size)
+
+    def task_mean(self, per_task):
+        """The mean over the meta-batch's B tasks of per-task values ``[tasks of this process, ...]`` (a tensor or a
+        TensorDict): all-reduced across processes when the batch is split (:meth:`TaskShard.mean`)."""
+        return self.shard.mean(per_task)
 
     @property
     def w(self) -> TensorDictBase:

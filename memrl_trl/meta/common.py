@@ -97,8 +97,8 @@ class PolicyGradientMeta(MetaAlgorithm):
         direction, result, outer = self.meta_gradient(sampler)
         self.apply_direction(direction)
         metrics = {
-            **adaptation_metrics(result),
-            "train/outer_return": float(outer["return"].mean()),
+            **adaptation_metrics(result, self.shard),
+            "train/outer_return": self.shard.scalar_mean(outer["return"]),
             "train/meta_grad_norm": td_norm(direction),
         }
         return MetaStep(adaptation=result, meta_gradient=direction, metrics=metrics)

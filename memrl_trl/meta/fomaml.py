@@ -35,4 +35,4 @@ class FOMAML(PolicyGradientMeta):
         """(1/B) Σ_i ∇̂J_i(θ̃_i) on a fresh outer batch, the adaptation, and the outer diagnostics."""
         result = self.adapt(sampler)
         grad, outer = self.per_task_gradient(sampler, result.theta)
-        return grad.mean(0), result, outer
+        return self.task_mean(grad), result, outer

@@ -221,11 +221,15 @@ class MAML(PolicyGradientMeta):
         return theta, result
 
     def meta_gradient(self, source) -> tuple[TensorDictBase, AdaptationResult, TensorDictBase]:
-        """(∇_w (1/B) Σ_i J̃_i(θ^K_i(w)), the adaptation, the outer diagnostics) on the tasks set in ``source``."""
-        w = self.w
+        """(∇_w (1/B) Σ_i J̃_i(θ^K_i(w)), the adaptation, the outer diagnostics) on the tasks set in ``source``.
+
+        Each task adapts from its own copy w_i = w, so autograd gives the per-task meta-gradients
+        ∇_{w_i} J̃_i(θ^K_i(w_i)) ``[B]``, whose mean over the meta-batch (:meth:`task_mean`) is the meta-gradient:
+        the tasks may then be split across processes like any other algorithm's."""
+        w = self.w.data.expand(source.num_tasks).clone().requires_grad_(True)
         theta_K, result = self.adapt_differentiably(source, w)
         outer = self.objective(source, theta_K)
         leaves = list(w.values(True, True))
-        grads = torch.autograd.grad(outer["loss_objective"] / source.num_tasks, leaves)
-        direction = like(w, [g.neg_() for g in grads])     # ascent on (1/B) Σ_i J̃_i(θ^K_i(w))
-        return direction, result, outer.exclude("loss_objective").detach()
+        grads = torch.autograd.grad(outer["loss_objective"], leaves)
+        per_task = like(w, [g.neg_() for g in grads])      # ascent on J̃_i(θ^K_i(w_i)), task i in row i
+        return self.task_mean(per_task), result, outer.exclude("loss_objective").detach()

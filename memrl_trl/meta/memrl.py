@@ -89,13 +89,16 @@ class MEMRL(MetaAlgorithm):
 
     @torch.no_grad()
     def meta_update(self, theta_tilde: TensorDictBase) -> TensorDictBase:
-        """Step 8: w ← w + α · mean_i λ(θ̃_i - w) = (1 - αλ) w + (αλ/B) Σ_i θ̃_i. Returns the meta-gradient."""
-        meta_grad = envelope_gradient(theta_tilde, self.w.data, self.lam).mean(0)
+        """Step 8: w ← w + α · mean_i λ(θ̃_i - w) = (1 - αλ) w + (αλ/B) Σ_i θ̃_i. Returns the meta-gradient.
+
+        The mean is over the whole meta-batch (:meth:`task_mean`), so with the tasks split across processes
+        ``theta_tilde`` holds this process's θ̃_i only."""
+        meta_grad = self.task_mean(envelope_gradient(theta_tilde, self.w.data, self.lam))
         self.apply_direction(meta_grad)
         return meta_grad
 
     def step(self, sampler) -> MetaStep:
         result = self.adapt(sampler)
         meta_grad = self.meta_update(result.theta)
-        metrics = {**adaptation_metrics(result), "train/meta_grad_norm": _norm(meta_grad)}
+        metrics = {**adaptation_metrics(result, self.shard), "train/meta_grad_norm": _norm(meta_grad)}
         return MetaStep(adaptation=result, meta_gradient=meta_grad, metrics=metrics)

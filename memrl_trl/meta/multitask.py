@@ -35,11 +35,11 @@ class MultiTask(PolicyGradientMeta):
     def step(self, sampler) -> MetaStep:
         theta = self.w.data.expand(sampler.num_tasks)
         grad, diag = self.per_task_gradient(sampler, theta)
-        direction = grad.mean(0)
+        direction = self.task_mean(grad)
         adaptation = no_adaptation(theta.clone(), diag, grad)    # θ̃ = w before this update (theta is a view)
         self.apply_direction(direction)
         metrics = {
-            "train/pre_adaptation_return": float(diag["return"].mean()),
+            "train/pre_adaptation_return": self.shard.scalar_mean(diag["return"]),
             "train/inner_steps": 0.0,
             "train/meta_grad_norm": td_norm(direction),
         }

@@ -57,7 +57,7 @@ class Reptile(PolicyGradientMeta):
 
     def step(self, sampler) -> MetaStep:
         result = self.adapt(sampler)
-        direction = result.theta.mean(0) - self.w.data
+        direction = self.task_mean(result.theta) - self.w.data
         self.apply_direction(direction)
-        metrics = {**adaptation_metrics(result), "train/meta_grad_norm": td_norm(direction)}
+        metrics = {**adaptation_metrics(result, self.shard), "train/meta_grad_norm": td_norm(direction)}
         return MetaStep(adaptation=result, meta_gradient=direction, metrics=metrics)

@@ -30,9 +30,12 @@ FAMILIES = {
     "ant_dir": ["env=ant_dir", "tasks=direction", "policy=gaussian_mlp", "evaluator=sampled",
                 "sampler_backend=collector", "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
                 "policy.hidden=8", "+env.healthy_z_range=[0.2,0.75]", "algo.normalize_advantages=true"],
+    # Meta-World's rewards (up to 10 a step) need unit-free steps, as experiment=ml1_reach sets: without them MAML's
+    # default step sizes diverge for most seeds (they did before the task streams too, for seeds 1-3)
     "metaworld_ml1": ["env=metaworld_ml1", "tasks=metaworld_ml1", "policy=gaussian_mlp", "evaluator=sampled",
                       "sampler_backend=collector", "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
-                      "tasks.num_eval_tasks=2", "policy.hidden=8", "evaluator.episodes=2"],
+                      "tasks.num_eval_tasks=2", "policy.hidden=8", "evaluator.episodes=2",
+                      "algo.normalize_advantages=true"],
     "user_env": [f"hydra.searchpath=[file://{ROOT / 'examples' / 'conf'}]", "env=velocity", "tasks=velocity",
                  "policy=plain_gaussian", "evaluator=sampled", "algo.meta_batch_size=3", "env.num_trajectories=4",
                  "env.horizon=10", "tasks.num_eval_tasks=2"],

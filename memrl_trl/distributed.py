@@ -1,0 +1,238 @@
+"""Task-parallel meta-training on ``torch.distributed``: the B tasks of every meta-batch split across processes.
+
+MEMRL is parallel over tasks: each task's inner solve (Algorithm 1, step 6) is independent of the others, and
+step 8 needs only mean_i λ(θ̃_i - w). So with N processes (``torchrun --nproc_per_node=N train.py ...``, or
+torchrun's multi-node rendezvous, or a SLURM job of N tasks), every process
+
+1. draws the same meta-batch of B tasks (the task sampler's generator is seeded alike everywhere) and keeps its
+   contiguous share of it, :attr:`TaskShard.slots` (B/N tasks, the first B mod N processes one more);
+2. samples and adapts its own tasks, each on its own random streams (:mod:`memrl_trl.streams`), so a task's
+   trajectories do not depend on which process runs it;
+3. averages the per-task meta-directions over the whole meta-batch with one all-reduce of |θ| numbers
+   (:meth:`TaskShard.mean`), so every process applies the same meta-step and w stays identical everywhere without
+   being broadcast. Every algorithm's direction is such a mean: λ(θ̃_i - w) for MEMRL, θ̃_i - w for Reptile,
+   ∇J̃_i(θ̃_i) for FO-MAML, ∇_w J̃_i(θ^K_i(w)) for MAML, ∇J̃_i(w) for multi-task PG.
+
+The sums are taken in float64 and rounded to θ's dtype once: sums of float32 terms are then exact whatever the
+grouping (in all but extreme cases), so N processes give the bit-identical w of one process (a test checks 1 against
+2 processes). Rank 0 alone evaluates and writes the run directory; the trainer (:func:`~memrl_trl.trainer.train`)
+reads :func:`process_group_size` and :class:`TaskShard` from here and stays the same loop.
+
+Backends: gloo on CPU, NCCL when the run's ``device`` is CUDA (each process then uses ``cuda:<LOCAL_RANK>``).
+"""
+
+from __future__ import annotations
+
+import datetime
+import logging
+import os
+from dataclasses import dataclass
+
+import torch
+import torch.distributed as dist
+from tensordict import TensorDict, TensorDictBase
+
+__all__ = ["ProcessGroupLost", "TaskShard", "export_submitit_environment", "init_from_environment",
+           "launched_world_size", "process_group_size", "process_seed", "split"]
+
+log = logging.getLogger(__name__)
+
+#: how long a process waits for the others at a collective before it gives up: rank 0's evaluations run while
+#: the others wait at the next iteration's first all-reduce, so this is far above any evaluation's length
+TIMEOUT = datetime.timedelta(minutes=60)
+
+
+class ProcessGroupLost(RuntimeError):
+    """A collective failed: another process of the job died or was stopped (its own log says why)."""
+
+
+def process_seed(seed: int, rank: int, iteration: int) -> int:
+    """The seed of torch's global generator on process ``rank`` > 0 at ``iteration``: a function of these alone,
+    so the draws of a distribution that ignores the task streams differ between processes and resume exactly."""
+    from memrl_trl.streams import _key
+
+    return _key(seed, 0x5EED, rank, iteration) % (2**63)
+
+
+def launched_world_size() -> int:
+    """The number of processes a launcher started for this job: ``WORLD_SIZE`` (torchrun, submitit's export), 1
+    when absent."""
+    try:
+        return int(os.environ.get("WORLD_SIZE", "1"))
+    except ValueError:
+        raise ValueError(f"the environment variable WORLD_SIZE={os.environ['WORLD_SIZE']!r} is not an integer; "
+                         f"start the job with torchrun, which sets it.") from None
+
+
+def export_submitit_environment() -> bool:
+    """In a submitit job of several tasks (``hydra/launcher=slurm`` with ``nodes`` or ``tasks_per_node`` > 1), set
+    the variables torchrun would (``RANK``, ``WORLD_SIZE``, ``MASTER_ADDR``, ...) from SLURM's, with submitit's own
+    ``TorchDistributedEnvironment``; returns whether it did. Nothing happens outside submitit, in a one-task job, or
+    when ``WORLD_SIZE`` is already set."""
+    if "WORLD_SIZE" in os.environ or "SUBMITIT_EXECUTOR" not in os.environ:
+        return False
+    try:
+        import submitit
+        from submitit.helpers import TorchDistributedEnvironment
+
+        if submitit.JobEnvironment().num_tasks <= 1:
+            return False
+    except (ImportError, RuntimeError):         # no submitit, or not inside one of its jobs
+        return False
+    # CUDA_VISIBLE_DEVICES stays as it is: init_from_environment picks cuda:<LOCAL_RANK> among the visible devices
+    TorchDistributedEnvironment().export(set_cuda_visible_devices=False)
+    return True
+
+
+def process_group_size() -> int:
+    """The number of processes of the default process group (1 when none is initialised)."""
+    return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
+
+
+def init_from_environment(device: str = "cpu") -> bool:
+    """Join the process group that torchrun (or ``submitit``'s exported environment) describes.
+
+    Returns ``True`` if this call initialised it (the caller then destroys it when done); ``False`` when the job has
+    one process or a group already exists (its owner set it up). The backend is NCCL for a CUDA ``device``, gloo
+    otherwise; with NCCL this process's CUDA device is ``cuda:<LOCAL_RANK>``.
+    """
+    if launched_world_size() <= 1 or (dist.is_available() and dist.is_initialized()):
+        return False
+    if not dist.is_available():
+        raise RuntimeError("torch.distributed is not available in this torch build; run one process (python "
+                           "train.py) or install a torch with distributed support.")
+    missing = [k for k in ("RANK", "MASTER_ADDR", "MASTER_PORT") if k not in os.environ]
+    if missing:
+        raise RuntimeError(f"WORLD_SIZE={os.environ['WORLD_SIZE']} but {', '.join(missing)} is not set: start "
+                           f"several processes with torchrun (torchrun --nproc_per_node=N train.py ...), which "
+                           f"sets them all.")
+    cuda = str(device).startswith("cuda")
+    if cuda:
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+    dist.init_process_group("nccl" if cuda else "gloo", timeout=TIMEOUT)
+    log.info("process %d of %d joined the %s process group", dist.get_rank(), dist.get_world_size(),
+             dist.get_backend())
+    return True
+
+
+def split(total: int, world_size: int, rank: int) -> tuple[int, int]:
+    """Process ``rank``'s contiguous share ``[lo, hi)`` of ``total`` task slots: ``total // world_size`` each, the
+    first ``total % world_size`` processes one more."""
+    base, extra = divmod(int(total), int(world_size))
+    lo = rank * base + min(rank, extra)
+    return lo, lo + base + (rank < extra)
+
+
+@dataclass(frozen=True)
+class TaskShard:
+    """This process's share of a meta-batch of ``total`` tasks, and the reductions over the whole meta-batch.
+
+    Args:
+        total: B, the tasks of a meta-batch (``algo.meta_batch_size``).
+        rank: this process's rank (0 for one process).
+        world_size: the number of processes (1: everything here is local and no collective runs).
+
+    Every process must call the reductions in the same order (they are collectives).
+    """
+
+    total: int
+    rank: int = 0
+    world_size: int = 1
+
+    @classmethod
+    def of_process_group(cls, total: int) -> TaskShard:
+        """The shard of this process in the default process group (the whole batch when there is none)."""
+        if process_group_size() == 1:
+            return cls(int(total))
+        return cls(int(total), dist.get_rank(), dist.get_world_size())
+
+    def __post_init__(self):
+        if self.world_size > self.total:
+            raise ValueError(f"algo.meta_batch_size={self.total} tasks cannot be split across {self.world_size} "
+                             f"processes (each needs at least one task); run at most {self.total} processes or "
+                             f"raise algo.meta_batch_size.")
+
+    @property
+    def slots(self) -> range:
+        """The meta-batch positions of this process's tasks."""
+        return range(*split(self.total, self.world_size, self.rank))
+
+    @property
+    def size(self) -> int:
+        return len(self.slots)
+
+    @property
+    def distributed(self) -> bool:
+        return self.world_size > 1
+
+    @property
+    def is_writer(self) -> bool:
+        """Whether this process writes the run directory (rank 0)."""
+        return self.rank == 0
+
+    def take(self, tasks: TensorDictBase) -> TensorDictBase:
+        """This process's tasks of a meta-batch ``[total]``."""
+        return tasks[self.slots.start:self.slots.stop]
+
+    def _lost(self, err: RuntimeError) -> ProcessGroupLost:
+        return ProcessGroupLost(f"process {self.rank} of {self.world_size} lost the others of this job: {err}. "
+                                f"Another process stopped; its own log says why.")
+
+    def _all_reduce(self, flat: torch.Tensor) -> torch.Tensor:
+        if self.distributed:
+            try:
+                dist.all_reduce(flat, op=dist.ReduceOp.SUM)
+            except RuntimeError as err:        # gloo: "Connection closed by peer", NCCL: a watchdog error
+                raise self._lost(err) from err
+        return flat
+
+    def _count(self, rows: int) -> int:
+        """The number of tasks a mean divides by: the rows given (one process), or the whole meta-batch."""
+        if not self.distributed:
+            return rows
+        if rows != self.size:
+            raise ValueError(f"process {self.rank} holds {self.size} tasks of the meta-batch but was given {rows} "
+                             f"per-task values to average; set the sampler's tasks with TaskShard.take(tasks).")
+        return self.total
+
+    def mean(self, x: torch.Tensor | TensorDictBase) -> torch.Tensor | TensorDictBase:
+        """The mean over the meta-batch's tasks of per-task values ``x`` ``[size, ...]`` (a tensor or a TensorDict
+        of them): local float64 sums, one all-reduce, one division and one rounding to ``x``'s dtype. With one
+        process, the mean over ``x``'s rows, however many."""
+        count = self._count(x.shape[0] if isinstance(x, torch.Tensor) else x.batch_size[0])
+        if isinstance(x, TensorDictBase):
+            keys = list(x.keys(True, True))
+            leaves = [x.get(k) for k in keys]
+            flat = torch.cat([v.detach().to(torch.float64).reshape(v.shape[0], -1).sum(0) for v in leaves])
+            flat = self._all_reduce(flat).div_(count)
+            out = TensorDict(batch_size=[], device=x.device)
+            offset = 0
+            for k, v in zip(keys, leaves):
+                n = v[0].numel()
+                out.set(k, flat[offset:offset + n].view(v.shape[1:]).to(v.dtype))
+                offset += n
+            return out
+        return self._all_reduce(x.detach().to(torch.float64).sum(0)).div_(count).to(x.dtype)
+
+    def scalar_mean(self, x: torch.Tensor) -> float:
+        """:meth:`mean` of per-task scalars ``[size]``, as a float (a training metric)."""
+        return float(self.mean(x.to(torch.float64)))
+
+    def gather(self, x: torch.Tensor) -> torch.Tensor:
+        """Per-task values ``[size]`` of every process, in meta-batch order: ``[total]`` on every process."""
+        if not self.distributed:
+            return x
+        full = torch.zeros(self.total, dtype=torch.float64, device=x.device)
+        full[self.slots.start:self.slots.stop] = x.detach().to(torch.float64)
+        return self._all_reduce(full).to(x.dtype)
+
+    def broadcast(self, obj):
+        """Rank 0's ``obj`` on every process (``obj`` itself with one process)."""
+        if not self.distributed:
+            return obj
+        box = [obj if self.rank == 0 else None]
+        try:
+            dist.broadcast_object_list(box, src=0)
+        except RuntimeError as err:
+            raise self._lost(err) from err
+        return box[0]

@@ -1,0 +1,163 @@
+"""Task-parallel training: ``torchrun --nproc_per_node=2 train.py`` ends with the w of ``python train.py`` (bit for
+bit), for every meta-algorithm; a process that dies ends the job with a message and a checkpoint that resumes."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from memrl_trl import cli
+from memrl_trl.checkpoint import load_checkpoint
+from memrl_trl.distributed import TaskShard, split
+from memrl_trl.trainer import train
+from memrl_trl.validation import ConfigError, check_run_config
+from tests.helpers import PAPER, ROOT, TINY, compose_cfg
+
+TORCHRUN = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2"]
+
+
+def _torchrun(args, cwd, timeout=240):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.run([*TORCHRUN, str(ROOT / "train.py"), *args], cwd=cwd, env=env, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def _metrics(run: Path) -> dict:
+    """Every logged training and evaluation scalar except the wall times."""
+    return {str(f.relative_to(run)): f.read_text() for f in sorted((run / "metrics").rglob("*.csv"))
+            if "time" not in f.parts}
+
+
+def _same_run(a: Path, b: Path) -> None:
+    wa, wb = load_checkpoint(a / "checkpoints" / "last.pt"), load_checkpoint(b / "checkpoints" / "last.pt")
+    assert wa["iteration"] == wb["iteration"]
+    for key, value in wa["algo"]["w"].items(True, True):
+        assert torch.equal(value, wb["algo"]["w"][key]), key
+    assert json.dumps(wa["history"]) == json.dumps(wb["history"])          # rank 0's evaluations
+    assert _metrics(a) == _metrics(b)
+
+
+def test_tasks_are_split_in_contiguous_shares_that_cover_the_batch():
+    for total in range(1, 9):
+        for n in range(1, total + 1):
+            shares = [range(*split(total, n, r)) for r in range(n)]
+            assert [s for share in shares for s in share] == list(range(total))
+            assert max(map(len, shares)) - min(map(len, shares)) <= 1
+    assert [list(range(*split(5, 2, r))) for r in range(2)] == [[0, 1, 2], [3, 4]]
+    with pytest.raises(ValueError, match="at most 2 processes"):
+        TaskShard(2, rank=0, world_size=3)
+
+
+def test_one_process_means_are_plain_means_and_gather_is_the_identity():
+    shard = TaskShard(3)
+    x = torch.tensor([[1.0, 2.0], [3.0, 5.0], [2.0, 2.0]])
+    torch.testing.assert_close(shard.mean(x), x.mean(0))
+    assert shard.scalar_mean(torch.tensor([1.0, 2.0, 6.0])) == 3.0
+    assert torch.equal(shard.gather(x[:, 0]), x[:, 0])
+    assert shard.broadcast({"a": 1}) == {"a": 1}
+
+
+def test_a_config_that_cannot_be_split_is_refused_before_anything_runs(monkeypatch):
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    with pytest.raises(ConfigError, match="cannot be split across the 2 processes"):
+        check_run_config(compose_cfg([*TINY, "algo.meta_batch_size=1"]))
+    with pytest.raises(ConfigError, match="on_nonfinite=stop"):
+        check_run_config(compose_cfg([*TINY, "on_nonfinite=skip"]))
+    check_run_config(compose_cfg(TINY))          # B = 2 tasks on 2 processes is fine
+
+
+def test_the_command_line_of_each_process(monkeypatch):
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "0")
+    assert cli._process_args(["iterations=3"]) == ["iterations=3"]
+    with pytest.raises(SystemExit, match="cannot run inside a torchrun job"):
+        cli._process_args(["-m", "algo.lam=1,2"])
+    monkeypatch.setenv("RANK", "1")
+    args = cli._process_args(["iterations=3"])
+    assert args[0] == "iterations=3" and "hydra.run.dir=." in args and "hydra.output_subdir=null" in args
+    assert any("[rank 1]" in a for a in args)
+
+
+@pytest.mark.slow
+def test_two_processes_end_with_the_w_of_one_process_on_the_command_line(tmp_path):
+    """``python train.py`` and ``torchrun --nproc_per_node=2 train.py``: B = 2 puts one task on each process."""
+    args = [*TINY, "iterations=3", "eval_interval=3"]
+    proc = subprocess.run([sys.executable, str(ROOT / "train.py"), *args, f"hydra.run.dir={tmp_path / 'one'}"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    proc = _torchrun([*args, f"hydra.run.dir={tmp_path / 'two'}"], cwd)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    _same_run(tmp_path / "one", tmp_path / "two")
+    assert list(cwd.iterdir()) == []          # rank 1 wrote no run directory or log of its own
+    history = json.loads((tmp_path / "two" / "config_history.json").read_text())
+    assert history[-1]["processes"] == 2
+
+
+@pytest.mark.slow
+def test_every_algorithm_ends_with_the_w_of_one_process_when_split(tmp_path):
+    """B = 3 splits 2 + 1, so the per-task sums are grouped differently from one process's; every algorithm, in one
+    torchrun job (tests/distributed_worker.py), against train() in this process."""
+    cases = {algo: [PAPER, *TINY, "iterations=3", "eval_interval=3", f"algo={algo}", "algo.meta_batch_size=3",
+                    "logger=csv"]
+             for algo in ("memrl", "maml", "fomaml", "reptile", "multitask")}
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([*TORCHRUN, str(ROOT / "tests" / "distributed_worker.py"), str(tmp_path / "two"),
+                           json.dumps(cases)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    for algo, overrides in cases.items():
+        train(compose_cfg(overrides), tmp_path / "one" / algo)
+        _same_run(tmp_path / "one" / algo, tmp_path / "two" / algo)
+
+
+def _worker_pids(agent: subprocess.Popen) -> dict[int, int]:
+    """rank -> pid of the processes torchrun started."""
+    out = {}
+    for child in Path(f"/proc/{agent.pid}/task/{agent.pid}/children").read_text().split():
+        env = Path(f"/proc/{child}/environ").read_bytes().split(b"\0")
+        rank = [e for e in env if e.startswith(b"RANK=")]
+        if rank:
+            out[int(rank[0][5:])] = int(child)
+    return out
+
+
+@pytest.mark.slow
+def test_a_killed_process_ends_the_job_with_a_message_and_a_checkpoint_that_resumes(tmp_path):
+    args = [*TINY, "iterations=40", "eval_interval=100", "checkpoint_interval=1"]
+    run = tmp_path / "run"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    agent = subprocess.Popen([*TORCHRUN, str(ROOT / "train.py"), *args, f"hydra.run.dir={run}"], cwd=tmp_path,
+                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        ckpt = run / "checkpoints" / "last.pt"
+        deadline = time.time() + 120
+        while time.time() < deadline and not (ckpt.exists() and load_checkpoint(ckpt)["iteration"] >= 3):
+            time.sleep(0.05)
+        assert ckpt.exists(), "the job saved no checkpoint"
+        os.kill(_worker_pids(agent)[1], signal.SIGKILL)
+        output, _ = agent.communicate(timeout=120)
+    finally:
+        if agent.poll() is None:
+            agent.kill()
+    assert agent.returncode != 0
+    saved = load_checkpoint(ckpt)["iteration"]
+    assert 3 <= saved < 40
+    assert "lost the others of this job" in output or "SIGTERM" in output, output[-3000:]
+    assert f"holds iteration {saved}" in output or f"saved iteration {saved}" in output, output[-3000:]
+    # the same command resumes it, here with one process, and ends with the w of an uninterrupted run
+    proc = subprocess.run([sys.executable, str(ROOT / "train.py"), *args, f"hydra.run.dir={run}"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"resumed from {ckpt} at iteration {saved}" in proc.stdout + proc.stderr
+    uninterrupted = tmp_path / "uninterrupted"
+    train(compose_cfg(args), uninterrupted)
+    resumed, reference = load_checkpoint(ckpt), load_checkpoint(uninterrupted / "checkpoints" / "last.pt")
+    for key, value in reference["algo"]["w"].items(True, True):
+        assert torch.equal(value, resumed["algo"]["w"][key]), key
