@@ -214,15 +214,21 @@ class TaskShard:
             return out
         return self._all_reduce(x.detach().to(torch.float64).sum(0)).div_(count).to(x.dtype)
 
+    def scalar_means(self, values: dict[str, torch.Tensor]) -> dict[str, float]:
+        """:meth:`mean` of several per-task scalars ``{name: [size]}`` (training metrics), as floats, in one
+        all-reduce: with many processes a collective costs its latency, whatever its size."""
+        stacked = torch.stack([v.detach().to(torch.float64).reshape(-1) for v in values.values()], 1)
+        return dict(zip(values, self.mean(stacked).tolist()))
+
     def scalar_mean(self, x: torch.Tensor) -> float:
         """:meth:`mean` of per-task scalars ``[size]``, as a float (a training metric)."""
-        return float(self.mean(x.to(torch.float64)))
+        return self.scalar_means({"x": x})["x"]
 
     def gather(self, x: torch.Tensor) -> torch.Tensor:
-        """Per-task values ``[size]`` of every process, in meta-batch order: ``[total]`` on every process."""
+        """Per-task values ``[size, ...]`` of every process, in meta-batch order: ``[total, ...]`` on every process."""
         if not self.distributed:
             return x
-        full = torch.zeros(self.total, dtype=torch.float64, device=x.device)
+        full = torch.zeros(self.total, *x.shape[1:], dtype=torch.float64, device=x.device)
         full[self.slots.start:self.slots.stop] = x.detach().to(torch.float64)
         return self._all_reduce(full).to(x.dtype)
 

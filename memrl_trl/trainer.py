@@ -666,11 +666,11 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
                 run.iteration = t
                 pre = step.adaptation.history["return"][0]
                 metrics = dict(step.metrics)          # means over the whole meta-batch, as the two below
-                metrics["train/adapted_return"] = shard.scalar_mean(post)
-                undiscounted = sampled_return(batch, cfg.gamma, discounted=False)
-                metrics["train/adapted_undiscounted_return"] = shard.scalar_mean(undiscounted)
+                metrics.update(shard.scalar_means({
+                    "train/adapted_return": post,
+                    "train/adapted_undiscounted_return": sampled_return(batch, cfg.gamma, discounted=False)}))
                 if per_task:
-                    pre, post = shard.gather(pre), shard.gather(post)
+                    pre, post = shard.gather(torch.stack([pre, post], 1)).unbind(1)
                 metrics["time/iter_ms"] = 1000 * (time.perf_counter() - t0)
                 if logger is not None:
                     logger.log_metrics(metrics, step=t)

@@ -30,16 +30,19 @@ class MetaStep:
     metrics: dict[str, float] = field(default_factory=dict)
 
 
-def adaptation_metrics(result: AdaptationResult, shard: TaskShard | None = None) -> dict[str, float]:
+def adaptation_metrics(result: AdaptationResult, shard: TaskShard | None = None,
+                       extra: dict[str, torch.Tensor] | None = None) -> dict[str, float]:
     """The training metrics of an inner solve: ``train/pre_adaptation_return`` (the sampled return at θ⁰ = w),
-    ``train/inner_steps`` and ``train/inner_grad_norm`` (at the last point evaluated), means over the tasks (of
-    the whole meta-batch when its tasks are split across processes, ``shard``)."""
+    ``train/inner_steps`` and ``train/inner_grad_norm`` (at the last point evaluated), and any ``extra`` per-task
+    values ``{name: [tasks]}``, means over the tasks (of the whole meta-batch when its tasks are split across
+    processes, ``shard``: one all-reduce for all of them)."""
     shard = TaskShard(len(result.steps)) if shard is None else shard
-    return {
-        "train/pre_adaptation_return": shard.scalar_mean(result.history["return"][0]),
-        "train/inner_steps": shard.scalar_mean(result.steps),
-        "train/inner_grad_norm": shard.scalar_mean(result.grad_norm),
-    }
+    return shard.scalar_means({
+        "train/pre_adaptation_return": result.history["return"][0],
+        "train/inner_steps": result.steps,
+        "train/inner_grad_norm": result.grad_norm,
+        **(extra or {}),
+    })
 
 
 class MetaAlgorithm:

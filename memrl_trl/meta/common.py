@@ -97,8 +97,7 @@ class PolicyGradientMeta(MetaAlgorithm):
         direction, result, outer = self.meta_gradient(sampler)
         self.apply_direction(direction)
         metrics = {
-            **adaptation_metrics(result, self.shard),
-            "train/outer_return": self.shard.scalar_mean(outer["return"]),
+            **adaptation_metrics(result, self.shard, extra={"train/outer_return": outer["return"]}),
             "train/meta_grad_norm": td_norm(direction),
         }
         return MetaStep(adaptation=result, meta_gradient=direction, metrics=metrics)
