@@ -108,9 +108,8 @@ class TaskStreams:
         self.slots = tuple(range(int(slots))) if isinstance(slots, int) else tuple(int(s) for s in slots)
         if not self.slots:
             raise ValueError("TaskStreams needs at least one task slot.")
-        self._bases = torch.zeros(len(self.slots), 0, dtype=torch.int64)
         self._counters = torch.zeros(len(self.slots), dtype=torch.int64)
-        self._index: dict[int, torch.Tensor] = {}
+        self._rows = torch.arange(len(self.slots))
         self.begin()                # usable at once, keyed by (seed, slot); owners re-key them per phase
 
     @property
@@ -121,29 +120,55 @@ class TaskStreams:
         """Start every slot's stream afresh, keyed by (seed, ``*key``, slot): e.g. (iteration, phase)."""
         self._keys = torch.tensor([_signed(_key(self.seed, *key, slot)) for slot in self.slots], dtype=torch.int64)
         self._counters.zero_()
-        self._bases = self._draw_keys(256)
+        self._draws = 0                 # draws since begin(): no slot's counter has moved further
+        self._aligned = True            # every slot has taken part in every draw: all counters equal _draws
+        self._blocks: dict[tuple, tuple[int, torch.Tensor, torch.Tensor]] = {}
 
-    def _draw_keys(self, n: int) -> torch.Tensor:
-        """The key of each slot's first ``n`` draws, ``[S, n]``: SplitMix64's sequence from the slot's key (a table,
-        so that a draw looks its key up instead of hashing it)."""
-        return _mix(self._keys.unsqueeze(1) + torch.arange(n, dtype=torch.int64) * _signed(_GOLDEN))
+    def _block(self, n: int, kind: str, dtype: torch.dtype) -> tuple[int, torch.Tensor, torch.Tensor]:
+        """(the draw it was made at, each slot's counter then, the values of each slot's next draws of n elements
+        ``[S, size, n]``, converted to ``kind`` in ``dtype``).
 
-    def _bits(self, shape: Iterable[int], rows: torch.Tensor | None, device) -> torch.Tensor:
-        """64 random bits per element, ``[num_slots, *shape]``; advances the counters of ``rows`` (default: all)."""
+        The e-th element of slot s's c-th draw is splitmix64(splitmix64(key_s + c·γ) + (e + 1)·γ): a function of
+        (key, c, e) alone, so the values of several upcoming draws are computed at once, in one pass of a few
+        kernels (a draw is small: the kernels' overhead, not their arithmetic, is its cost), and then looked up one
+        draw at a time. A block stays valid while fewer than ``size`` draws have been taken since it was made, since
+        no counter can have passed its end."""
+        made, base, values = self._blocks.get((n, kind, dtype), (-1, None, None))
+        if values is None or self._draws - made >= values.shape[1]:
+            size = max(1, min(64, 65536 // (len(self.slots) * n)))
+            base = self._counters.clone()
+            counters = base.unsqueeze(1) + torch.arange(size, dtype=torch.int64)             # [S, size]
+            keys = _mix(self._keys.unsqueeze(1) + counters * _signed(_GOLDEN))            # one per (slot, draw)
+            index = torch.arange(1, n + 1, dtype=torch.int64) * _signed(_GOLDEN)
+            bits = _mix(keys.unsqueeze(2) + index)                                         # [S, size, n]
+            if kind == "uniform" and dtype != torch.float64:        # 24 bits: exact in float32
+                values = _shr(bits, 40).to(torch.float32).mul_(2.0**-24).to(dtype)
+            else:                                                   # 53 bits, in (0, 1) for Φ⁻¹
+                u = _shr(bits, 11).to(torch.float64)
+                values = u.mul_(2.0**-53) if kind == "uniform" else torch.special.ndtri(
+                    u.add_(0.5).mul_(2.0**-53)).to(dtype)
+            made = self._draws
+            self._blocks[(n, kind, dtype)] = (made, base, values)
+        return made, base, values
+
+    def _draw(self, kind: str, shape: Iterable[int], dtype: torch.dtype, device,
+              rows: torch.Tensor | None) -> torch.Tensor:
+        """One draw ``[num_slots, *shape]``; advances the counters of ``rows`` (default: all)."""
         shape = tuple(int(s) for s in shape)
-        n = math.prod(shape)
-        if int(self._counters.max()) >= self._bases.shape[1]:
-            self._bases = self._draw_keys(2 * self._bases.shape[1])
-        base = self._bases.gather(1, self._counters.unsqueeze(1))               # one key per (slot, draw), [S, 1]
-        index = self._index.get(n)
-        if index is None:
-            index = self._index[n] = torch.arange(1, n + 1, dtype=torch.int64) * _signed(_GOLDEN)
-        bits = _mix(base + index).view(len(self.slots), *shape)
+        made, base, values = self._block(math.prod(shape), kind, dtype)
+        if self._aligned:
+            out = values[:, self._draws - made].clone()         # a copy: callers may scale it in place
+        else:
+            out = values[self._rows, self._counters - base]
+        self._draws += 1
         if rows is None:
             self._counters += 1
         else:
-            self._counters += rows.reshape(len(self.slots)).to(device="cpu", dtype=torch.int64)
-        return bits if device is None else bits.to(device)
+            rows = rows.reshape(len(self.slots)).to(device="cpu", dtype=torch.bool)
+            self._counters += rows
+            self._aligned = self._aligned and bool(rows.all())
+        out = out.view(len(self.slots), *shape)
+        return out if device is None else out.to(device)
 
     def uniform(self, shape: Iterable[int], dtype: torch.dtype = torch.float32, device=None,
                 rows: torch.Tensor | None = None) -> torch.Tensor:
@@ -151,17 +176,12 @@ class TaskStreams:
 
         ``rows`` (bool ``[num_slots]``): the slots that take part in this draw; only their counters advance (the
         other rows' values are returned too, but are not theirs to use)."""
-        bits = self._bits(shape, rows, device)
-        if dtype == torch.float64:
-            return _shr(bits, 11).to(torch.float64).mul_(2.0**-53)
-        return _shr(bits, 40).to(torch.float32).mul_(2.0**-24).to(dtype)
+        return self._draw("uniform", shape, dtype, device, rows)
 
     def normal(self, shape: Iterable[int], dtype: torch.dtype = torch.float32, device=None,
                rows: torch.Tensor | None = None) -> torch.Tensor:
         """N(0, 1) draws ``[num_slots, *shape]``: Φ⁻¹(u) of 53-bit uniforms u in (0, 1), in ``dtype``."""
-        bits = self._bits(shape, rows, device)
-        u = _shr(bits, 11).to(torch.float64).add_(0.5).mul_(2.0**-53)
-        return torch.special.ndtri(u).to(dtype)
+        return self._draw("normal", shape, dtype, device, rows)
 
     def integers(self, low: int, high: int, shape: Iterable[int], device=None,
                  rows: torch.Tensor | None = None) -> torch.Tensor:

@@ -30,6 +30,39 @@ def test_splitmix64_matches_the_published_values_and_the_tensor_version_wraps_li
     assert [v & (2**64 - 1) for v in got.tolist()] == [_splitmix64_by_hand(x) for x in xs]
 
 
+def test_each_number_is_splitmix64_of_its_slot_draw_and_element_whatever_was_drawn_before():
+    """The e-th element of slot s's c-th draw is splitmix64(splitmix64(key_s + c·γ) + (e + 1)·γ), key_s hashed from
+    (seed, *key, s): checked by hand over 70 draws (past the first precomputed block), with draws of other sizes
+    and a draw that one slot sits out in between."""
+    m, golden = 2**64 - 1, 0x9E3779B97F4A7C15
+
+    def key(*parts):
+        z = 0
+        for part in parts:
+            z = _splitmix64_by_hand(z ^ (part & m))
+        return z
+
+    def expected(slot, c, e):
+        k = _splitmix64_by_hand((key(3, 7, 1, slot) + c * golden) & m)
+        return _splitmix64_by_hand((k + (e + 1) * golden) & m) >> 40      # the 24 bits of a float32 uniform
+
+    s = TaskStreams(seed=3, slots=range(2, 5))
+    s.begin(7, 1)
+    counts = {2: 0, 3: 0, 4: 0}
+    for draw in range(70):
+        rows = torch.tensor([True, draw != 40, True])           # slot 3 sits draw 40 out
+        if draw % 9 == 0:
+            s.uniform((5, 2), rows=rows)                         # another size in between
+        else:
+            u = s.uniform((4,), rows=rows)
+            for i, slot in enumerate((2, 3, 4)):
+                if rows[i]:
+                    assert [int(v * 2**24) for v in u[i].tolist()] == [expected(slot, counts[slot], e)
+                                                                      for e in range(4)], (draw, slot)
+        for i, slot in enumerate((2, 3, 4)):
+            counts[slot] += int(rows[i])
+
+
 def test_uniforms_normals_and_integers_have_their_distributions():
     s = TaskStreams(seed=3, slots=8)
     s.begin(1, 1)
