@@ -19,7 +19,7 @@ iterations: 300            # MEMRL's meta-iterations (K = 3 batches of 10k trans
                            # for the train metrics): 1.6-2.1 s each here, about 10 minutes in all
 eval_interval: 50
 checkpoint_interval: 10
-sampler_backend: collector # a simulator: the direct backend's transition() does not exist
+sampler_backend: direct    # the Collector's batches (bit-identical, tested) without its per-step TensorDicts (simulator=rollout)
 env:
   num_trajectories: 50     # D: 2 x 50 = 100 episodes per batch, as cheetah_vel's 10 x 10
 evaluator:

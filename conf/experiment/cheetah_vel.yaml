@@ -15,10 +15,10 @@ defaults:
 
 gamma: 0.99
 iterations: 300            # MEMRL's meta-iterations (K = 3 batches of 10k transitions each, plus one
-                           # for the train metrics): 1.6-2.1 s each here, about 10 minutes in all
+                           # for the train metrics): see benchmarks/results/scaling.md for the time of one
 eval_interval: 50
 checkpoint_interval: 10
-sampler_backend: collector # a simulator: the direct backend's transition() does not exist
+sampler_backend: direct    # the Collector's batches (bit-identical, tested) without its per-step TensorDicts (simulator=rollout)
 tasks:
   num_eval_tasks: 10       # held-out target velocities, drawn once from tasks.split_seed
 evaluator:

@@ -92,6 +92,9 @@ class MujocoTaskEnv(EnvBase):
             transitions/s it makes with gymnasium's Python ``step``, with the same physics: tested, and
             ``benchmarks/cheetah_sampling.py``). ``"auto"`` (default): ``"rollout"``
             where the family supports it. Resets always go through gymnasium (its reset noise and task setting).
+            With ``"rollout"`` and no termination (the HalfCheetahs) the env also offers the direct sampler's
+            hooks (:meth:`transition`, :meth:`advance_reset_rng`): ``sampler_backend=direct`` then draws the
+            Collector's batches, bit for bit, without its per-step TensorDicts.
         **env_kwargs: passed to the gymnasium env (e.g. ``ctrl_cost_weight``, ``reset_noise_scale``).
 
     Keys: ``"observation"`` (float32), ``("task", <field>)`` (float32 ``[..., 1]``), ``"elapsed_steps"`` (int64
@@ -103,6 +106,8 @@ class MujocoTaskEnv(EnvBase):
     default_task: dict[str, float] = {}
     #: info entries copied into the tensordicts as float32 ``[..., 1]`` (e.g. Meta-World's ``"success"``)
     info_keys: tuple[str, ...] = ()
+    #: whether episodes can end before the horizon (Ant's healthy termination)
+    terminates: bool = False
 
     def __init__(self, num_tasks: int = 1, num_trajectories: int = 10, horizon: int = 100, action_scale: float = 10.0,
                  tasks: TensorDictBase | Mapping | None = None, device: str | torch.device = "cpu",
@@ -214,6 +219,17 @@ class MujocoTaskEnv(EnvBase):
         return TensorDict({k: v.unsqueeze(1).expand(*bs, 1).clone() for k, v in self._tasks.items()},
                           batch_size=bs).to(self.device)
 
+    def _reset_seeds(self, mask: np.ndarray) -> list[int]:
+        """One seed per sub-env ``[B·D]`` for a reset of the sub-envs in ``mask``: drawn for all of them whatever
+        the mask, so the env's generator does not depend on which sub-envs terminated; from task i's own stream
+        inside a task-streams block, which only the tasks with a sub-env to reset advance."""
+        B, D = self.batch_size
+        streams = task_streams.current()
+        if streams is None:
+            return torch.randint(2**31 - 1, (B * D,), generator=self.rng).tolist()
+        rows = torch.from_numpy(mask).view(B, D).any(1)
+        return streams.integers(0, 2**31 - 1, (D,), rows=rows).reshape(B * D).tolist()
+
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         B, D = self.batch_size
         mask = None
@@ -221,14 +237,8 @@ class MujocoTaskEnv(EnvBase):
             mask = tensordict.get("_reset").reshape(B * D).cpu().numpy()
         if mask is None or mask.all():
             mask = np.ones(B * D, dtype=bool)
-        # one seed per sub-env, drawn for all of them whatever the mask, so the stream does not depend on which
-        # sub-envs terminated; each reset sub-env gets its task first (gymnasium's reset then draws its noise)
-        streams = task_streams.current()
-        if streams is None:
-            seeds = torch.randint(2**31 - 1, (B * D,), generator=self.rng).tolist()
-        else:   # task i's seeds from its own stream, which only the tasks with a sub-env to reset advance
-            rows = torch.from_numpy(mask).view(B, D).any(1)
-            seeds = streams.integers(0, 2**31 - 1, (D,), rows=rows).reshape(B * D).tolist()
+        # each reset sub-env gets its task first (gymnasium's reset then draws its noise)
+        seeds = self._reset_seeds(mask)
         for k, v in self._tasks.items():
             self._sub_env_tasks[k][mask] = np.repeat(v.reshape(B).double().numpy(), D)[mask]
         for i in np.flatnonzero(mask):
@@ -256,10 +266,40 @@ class MujocoTaskEnv(EnvBase):
             return super()._step_proc_data(next_tensordict_out)
         return next_tensordict_out
 
+    def _simulator_action(self, action: torch.Tensor) -> np.ndarray:
+        """The policy's actions ``[B, D, A]`` as the simulator receives them: clip(a / action_scale) ``[B·D, A]``."""
+        B, D = self.batch_size
+        action = action.detach().to("cpu", torch.float64).reshape(B * D, -1).numpy()
+        return np.clip(action / self.action_scale, self._low, self._high)
+
+    @property
+    def transition(self):
+        """The direct sampler's step (``sampler_backend=direct``): ``transition(observation, action, **task) ->
+        (next_observation, reward, None)``, where the observation and the task are those of the sub-envs' own
+        state (set at their last reset) and only the action is read. Offered with ``simulator="rollout"`` and no
+        termination (the HalfCheetahs); absent otherwise, so the direct sampler refuses the env with its message."""
+        if self.simulator != "rollout" or self.info_keys or self.terminates:
+            raise AttributeError(f"{type(self).__name__} with simulator={self.simulator!r} has no transition(); "
+                                 f"use sampler_backend=collector.")
+        return self._transition
+
+    def _transition(self, observation: torch.Tensor, action: torch.Tensor, **task) -> tuple:
+        B, D = self.batch_size
+        obs, reward, _, _ = self._rollout_step(self._simulator_action(action))
+        return (torch.from_numpy(obs).to(torch.float32).view(B, D, self._obs_dim).to(self.device),
+                torch.from_numpy(reward).to(torch.float32).view(B, D, 1).to(self.device), None)
+
+    def advance_reset_rng(self) -> None:
+        """Consume the reset seeds' randomness exactly as a reset of every sub-env does, without resetting them.
+
+        The direct sampler calls it where a Collector resets the env (when it is built and after the last step of a
+        batch, a reset that the next batch's own reset makes moot), so both backends draw the same seeds."""
+        B, D = self.batch_size
+        self._reset_seeds(np.ones(B * D, dtype=bool))
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         B, D = self.batch_size
-        action = tensordict.get("action").detach().to("cpu", torch.float64).reshape(B * D, -1).numpy()
-        action = np.clip(action / self.action_scale, self._low, self._high)
+        action = self._simulator_action(tensordict.get("action"))
         if self.simulator == "rollout":
             obs, reward, terminated, info = self._rollout_step(action)
         else:
@@ -352,5 +392,6 @@ class AntDirEnv(MujocoTaskEnv):
     """Ant-Dir: gymnasium's Ant-v5 with the forward term d·v_x, healthy termination (field ``direction``)."""
 
     gym_id = ANT_DIR_ID
+    terminates = True
     task_fields = {"direction": (-1.0, 1.0)}
     default_task = {"direction": 1.0}
