@@ -85,36 +85,58 @@ def test_the_command_line_of_each_process(monkeypatch):
 
 
 @pytest.mark.slow
-def test_two_processes_end_with_the_w_of_one_process_on_the_command_line(tmp_path):
-    """``python train.py`` and ``torchrun --nproc_per_node=2 train.py``: B = 2 puts one task on each process."""
-    args = [*TINY, "iterations=3", "eval_interval=3"]
-    proc = subprocess.run([sys.executable, str(ROOT / "train.py"), *args, f"hydra.run.dir={tmp_path / 'one'}"],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+def test_two_processes_end_with_the_w_of_one_process_on_the_command_line_and_resume_as_two(tmp_path):
+    """``python train.py`` against ``torchrun --nproc_per_node=2 train.py`` (B = 2: one task per process), each run
+    for 2 iterations and then resumed to 3 by the same command (under torchrun, rank 0 reads the checkpoint and hands
+    it to rank 1); both evaluate at t = 2, the end of their first segment, and at t = 3."""
+    args = [*TINY, "eval_interval=3"]
+    for iterations in (2, 3):
+        proc = subprocess.run([sys.executable, str(ROOT / "train.py"), *args, f"iterations={iterations}",
+                               f"hydra.run.dir={tmp_path / 'one'}"], cwd=tmp_path, capture_output=True, text=True,
+                              timeout=240)
+        assert proc.returncode == 0, proc.stderr[-3000:]
     cwd = tmp_path / "cwd"
     cwd.mkdir()
-    proc = _torchrun([*args, f"hydra.run.dir={tmp_path / 'two'}"], cwd)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    for iterations in (2, 3):
+        proc = _torchrun([*args, f"iterations={iterations}", f"hydra.run.dir={tmp_path / 'two'}"], cwd)
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "resumed from" in proc.stdout + proc.stderr
     _same_run(tmp_path / "one", tmp_path / "two")
     assert list(cwd.iterdir()) == []          # rank 1 wrote no run directory or log of its own
     history = json.loads((tmp_path / "two" / "config_history.json").read_text())
-    assert history[-1]["processes"] == 2
+    assert [h["processes"] for h in history] == [2, 2]
+
+
+#: tiny runs of the other families (those of tests/meta/test_every_family.py): random resets from the streams (the
+#: MuJoCo seeds), early ends and partial resets (point navigation's goal radius, Ant's healthy termination)
+FAMILIES = {
+    "point_nav": ["experiment=point_nav", "algo.meta_batch_size=3", "env.num_trajectories=4", "env.horizon=8",
+                  "tasks.num_eval_tasks=3", "policy.hidden=8", "evaluator.episodes=4", "inner.steps=2"],
+    "cheetah_vel": ["experiment=cheetah_vel", "algo.meta_batch_size=3", "env.num_trajectories=2", "env.horizon=8",
+                    "tasks.num_eval_tasks=2", "policy.hidden=8", "evaluator.episodes=2", "inner.steps=2"],
+    "ant_dir": ["env=ant_dir", "tasks=direction", "policy=gaussian_mlp", "evaluator=sampled",
+                "sampler_backend=collector", "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
+                "policy.hidden=8", "+env.healthy_z_range=[0.2,0.75]", "algo.normalize_advantages=true",
+                "evaluator.episodes=2", "inner.steps=2"],
+}
 
 
 @pytest.mark.slow
-def test_every_algorithm_ends_with_the_w_of_one_process_when_split(tmp_path):
-    """B = 3 splits 2 + 1, so the per-task sums are grouped differently from one process's; every algorithm, in one
-    torchrun job (tests/distributed_worker.py), against train() in this process."""
-    cases = {algo: [PAPER, *TINY, "iterations=3", "eval_interval=3", f"algo={algo}", "algo.meta_batch_size=3",
-                    "logger=csv"]
+def test_every_algorithm_and_family_ends_with_the_w_of_one_process_when_split(tmp_path):
+    """B = 3 splits 2 + 1, so the per-task sums are grouped differently from one process's: every algorithm on the
+    grid, and MEMRL on point navigation, HalfCheetah-Vel and Ant-Dir, in one torchrun job
+    (tests/distributed_worker.py), against train() in this process."""
+    base = [PAPER, *TINY, "iterations=3", "eval_interval=3", "logger=csv"]
+    cases = {algo: [*base, f"algo={algo}", "algo.meta_batch_size=3"]
              for algo in ("memrl", "maml", "fomaml", "reptile", "multitask")}
+    cases.update({family: [*base, *overrides] for family, overrides in FAMILIES.items()})
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run([*TORCHRUN, str(ROOT / "tests" / "distributed_worker.py"), str(tmp_path / "two"),
                            json.dumps(cases)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    for algo, overrides in cases.items():
-        train(compose_cfg(overrides), tmp_path / "one" / algo)
-        _same_run(tmp_path / "one" / algo, tmp_path / "two" / algo)
+    for name, overrides in cases.items():
+        train(compose_cfg(overrides), tmp_path / "one" / name)
+        _same_run(tmp_path / "one" / name, tmp_path / "two" / name)
 
 
 def _worker_pids(agent: subprocess.Popen) -> dict[int, int]:
