@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import datetime
 import logging
+import math
 import os
 from dataclasses import dataclass
 
@@ -123,6 +124,19 @@ def split(total: int, world_size: int, rank: int) -> tuple[int, int]:
     return lo, lo + base + (rank < extra)
 
 
+#: how many numbers of θ a one-process mean sums at a time (float64 scratch of 512 KiB)
+_SLICE = 1 << 16
+
+
+def _row_sum(rows: torch.Tensor) -> torch.Tensor:
+    """The float64 sum over the first dim of ``rows`` ``[n, ...]``, added one row at a time into one float64
+    ``[...]`` (a mixed-dtype in-place add casts element by element: no float64 copy of ``rows``)."""
+    total = rows[0].to(torch.float64)
+    for row in rows[1:]:
+        total.add_(row)
+    return total
+
+
 @dataclass(frozen=True)
 class TaskShard:
     """This process's share of a meta-batch of ``total`` tasks, and the reductions over the whole meta-batch.
@@ -200,19 +214,30 @@ class TaskShard:
         of them): local float64 sums, one all-reduce, one division and one rounding to ``x``'s dtype. With one
         process, the mean over ``x``'s rows, however many."""
         count = self._count(x.shape[0] if isinstance(x, torch.Tensor) else x.batch_size[0])
-        if isinstance(x, TensorDictBase):
-            keys = list(x.keys(True, True))
-            leaves = [x.get(k) for k in keys]
-            flat = torch.cat([v.detach().to(torch.float64).reshape(v.shape[0], -1).sum(0) for v in leaves])
-            flat = self._all_reduce(flat).div_(count)
-            out = TensorDict(batch_size=[], device=x.device)
-            offset = 0
+        if isinstance(x, torch.Tensor):
+            return self._all_reduce(torch.sum(x.detach(), 0, dtype=torch.float64)).div_(count).to(x.dtype)
+        keys = list(x.keys(True, True))
+        leaves = [x.get(k).detach() for k in keys]
+        out = TensorDict(batch_size=[], device=x.device)
+        if not self.distributed:
+            # one process: the same float64 arithmetic, a slice of θ at a time (along each leaf's first dim, so
+            # that a non-contiguous gradient is not copied either): no float64 copy of θ (twice its float32 size)
+            # adds to the meta-step's peak memory
             for k, v in zip(keys, leaves):
-                n = v[0].numel()
-                out.set(k, flat[offset:offset + n].view(v.shape[1:]).to(v.dtype))
-                offset += n
+                mean = torch.empty(v.shape[1:], dtype=v.dtype, device=v.device)
+                if v.dim() == 1:
+                    mean.copy_(_row_sum(v).div_(count))
+                else:
+                    step = max(1, _SLICE // max(1, math.prod(v.shape[2:])))
+                    for lo in range(0, v.shape[1], step):
+                        mean[lo:lo + step] = _row_sum(v[:, lo:lo + step]).div_(count)
+                out.set(k, mean)
             return out
-        return self._all_reduce(x.detach().to(torch.float64).sum(0)).div_(count).to(x.dtype)
+        sizes = [v[0].numel() for v in leaves]
+        flat = torch.cat([_row_sum(v).reshape(-1) for v in leaves])          # one all-reduce of |θ| numbers
+        for k, v, part in zip(keys, leaves, self._all_reduce(flat).div_(count).split(sizes)):
+            out.set(k, part.view(v.shape[1:]).to(v.dtype))
+        return out
 
     def scalar_means(self, values: dict[str, torch.Tensor]) -> dict[str, float]:
         """:meth:`mean` of several per-task scalars ``{name: [size]}`` (training metrics), as floats, in one

@@ -17,7 +17,7 @@ from memrl_trl.checkpoint import load_checkpoint
 from memrl_trl.distributed import TaskShard, split
 from memrl_trl.trainer import train
 from memrl_trl.validation import ConfigError, check_run_config
-from tests.helpers import PAPER, ROOT, TINY, compose_cfg
+from tests.helpers import PAPER, ROOT, TINY, assert_same_run, compose_cfg
 
 TORCHRUN = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2"]
 
@@ -26,21 +26,6 @@ def _torchrun(args, cwd, timeout=240):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     return subprocess.run([*TORCHRUN, str(ROOT / "train.py"), *args], cwd=cwd, env=env, capture_output=True,
                           text=True, timeout=timeout)
-
-
-def _metrics(run: Path) -> dict:
-    """Every logged training and evaluation scalar except the wall times."""
-    return {str(f.relative_to(run)): f.read_text() for f in sorted((run / "metrics").rglob("*.csv"))
-            if "time" not in f.parts}
-
-
-def _same_run(a: Path, b: Path) -> None:
-    wa, wb = load_checkpoint(a / "checkpoints" / "last.pt"), load_checkpoint(b / "checkpoints" / "last.pt")
-    assert wa["iteration"] == wb["iteration"]
-    for key, value in wa["algo"]["w"].items(True, True):
-        assert torch.equal(value, wb["algo"]["w"][key]), key
-    assert json.dumps(wa["history"]) == json.dumps(wb["history"])          # rank 0's evaluations
-    assert _metrics(a) == _metrics(b)
 
 
 def test_tasks_are_split_in_contiguous_shares_that_cover_the_batch():
@@ -61,6 +46,17 @@ def test_one_process_means_are_plain_means_and_gather_is_the_identity():
     assert shard.scalar_mean(torch.tensor([1.0, 2.0, 6.0])) == 3.0
     assert torch.equal(shard.gather(x[:, 0]), x[:, 0])
     assert shard.broadcast({"a": 1}) == {"a": 1}
+    # a TensorDict of per-task leaves: a non-contiguous one, one larger than a slice, a vector, each the float64 mean
+    # rounded once (what the distributed sum gives)
+    from tensordict import TensorDict
+
+    gen = torch.Generator().manual_seed(0)
+    per_task = TensorDict(a=torch.randn(3, 7, 5, generator=gen).transpose(1, 2),
+                          b=torch.randn(3, 300, 300, generator=gen), c=torch.randn(3, generator=gen), batch_size=[3])
+    mean = shard.mean(per_task)
+    for key in ("a", "b", "c"):
+        expected = per_task[key].double().sum(0).div(3).float()
+        assert mean[key].shape == per_task[key].shape[1:] and torch.equal(mean[key], expected), key
 
 
 def test_a_config_that_cannot_be_split_is_refused_before_anything_runs(monkeypatch):
@@ -101,7 +97,7 @@ def test_two_processes_end_with_the_w_of_one_process_on_the_command_line_and_res
         proc = _torchrun([*args, f"iterations={iterations}", f"hydra.run.dir={tmp_path / 'two'}"], cwd)
         assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "resumed from" in proc.stdout + proc.stderr
-    _same_run(tmp_path / "one", tmp_path / "two")
+    assert_same_run(tmp_path / "one", tmp_path / "two")
     assert list(cwd.iterdir()) == []          # rank 1 wrote no run directory or log of its own
     history = json.loads((tmp_path / "two" / "config_history.json").read_text())
     assert [h["processes"] for h in history] == [2, 2]
@@ -136,7 +132,7 @@ def test_every_algorithm_and_family_ends_with_the_w_of_one_process_when_split(tm
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     for name, overrides in cases.items():
         train(compose_cfg(overrides), tmp_path / "one" / name)
-        _same_run(tmp_path / "one" / name, tmp_path / "two" / name)
+        assert_same_run(tmp_path / "one" / name, tmp_path / "two" / name)
 
 
 def _worker_pids(agent: subprocess.Popen) -> dict[int, int]:
@@ -180,6 +176,4 @@ def test_a_killed_process_ends_the_job_with_a_message_and_a_checkpoint_that_resu
     assert f"resumed from {ckpt} at iteration {saved}" in proc.stdout + proc.stderr
     uninterrupted = tmp_path / "uninterrupted"
     train(compose_cfg(args), uninterrupted)
-    resumed, reference = load_checkpoint(ckpt), load_checkpoint(uninterrupted / "checkpoints" / "last.pt")
-    for key, value in reference["algo"]["w"].items(True, True):
-        assert torch.equal(value, resumed["algo"]["w"][key]), key
+    assert_same_run(uninterrupted, run)       # w, the evaluations and the metrics, each step logged once
