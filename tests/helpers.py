@@ -20,6 +20,27 @@ TINY = [
 ]
 
 
+def assert_same_run(a: Path, b: Path) -> None:
+    """Two run dirs hold the same run: the same iteration, bit-identical w, the same evaluation history and every
+    logged scalar but the wall times (e.g. one process against a torchrun job of the same config)."""
+    import json
+
+    import torch
+
+    from memrl_trl.checkpoint import load_checkpoint
+
+    def metrics(run: Path) -> dict:
+        return {str(f.relative_to(run)): f.read_text() for f in sorted((run / "metrics").rglob("*.csv"))
+                if "time" not in f.parts}
+
+    sa, sb = (load_checkpoint(r / "checkpoints" / "last.pt") for r in (a, b))
+    assert sa["iteration"] == sb["iteration"]
+    for key, value in sa["algo"]["w"].items(True, True):
+        assert torch.equal(value, sb["algo"]["w"][key]), key
+    assert json.dumps(sa["history"]) == json.dumps(sb["history"])          # rank 0's evaluations
+    assert metrics(a) == metrics(b)
+
+
 def compose_cfg(overrides=()):
     """The project's config for ``overrides`` on top of the paper's grid (unless they name another preset)."""
     return compose_config(PAPER, *overrides)

@@ -167,12 +167,9 @@ def test_a_launcher_without_its_plugin_fails_and_names_what_to_install(tmp_path,
 def test_a_job_of_two_submitit_tasks_trains_as_two_processes_and_ends_with_one_process_w(tmp_path):
     """``hydra.launcher.tasks_per_node=2``: submitit starts the job twice; the trainer turns the tasks into ranks 0
     and 1 of one process group (submitit's TorchDistributedEnvironment), so the job is one run split in two, and
-    it ends with the w of the same run in one process."""
-    import torch
-
-    from memrl_trl.checkpoint import load_checkpoint
+    it ends with the w, the evaluations and the metrics of the same run in one process."""
     from memrl_trl.trainer import train
-    from tests.helpers import compose_cfg
+    from tests.helpers import assert_same_run, compose_cfg
 
     args = [*TINY_SWEEP, "iterations=3", "eval_interval=3"]
     proc = subprocess.run([sys.executable, "train.py", "-m", "hydra/launcher=slurm_local",
@@ -182,6 +179,4 @@ def test_a_job_of_two_submitit_tasks_trains_as_two_processes_and_ends_with_one_p
     run = tmp_path / "sweep" / "0"
     assert json.loads((run / "config_history.json").read_text())[-1]["processes"] == 2
     train(compose_cfg(args), tmp_path / "one")
-    two, one = (load_checkpoint(r / "checkpoints" / "last.pt")["algo"]["w"] for r in (run, tmp_path / "one"))
-    for key, value in one.items(True, True):
-        assert torch.equal(value, two[key]), key
+    assert_same_run(tmp_path / "one", run)
