@@ -631,7 +631,7 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
                    disable=not cfg.progress or not writer, dynamic_ncols=True)
         skips = 0
         while run.iteration < cfg.iterations:
-            snapshot = run.state()
+            snapshot = run.state() if writer else None     # only rank 0 saves, or rolls back a skip
             signals.check()
             t, phase = run.iteration + 1, "step"
             t0 = time.perf_counter()
