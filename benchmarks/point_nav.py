@@ -57,6 +57,7 @@ from memrl_trl.adaptation import ProximalAscent, TrajectorySampler  # noqa: E402
 from memrl_trl.envs import PointNavigationEnv  # noqa: E402
 from memrl_trl.meta import MEMRL  # noqa: E402
 from memrl_trl.modules.gaussian import make_gaussian_policy  # noqa: E402
+from memrl_trl.objectives import Estimator  # noqa: E402
 
 H, WIDTH, DEPTH = 100, 64, 2
 HYPER = dict(beta=1e-4, lam=1.0, alpha=0.1, gamma=0.99)   # small enough that w stays finite: no baseline
@@ -101,8 +102,8 @@ def build(impl: str, B: int, D: int, K: int) -> Bench:
         linear = impl.endswith("linear-baseline+normalized")
         env = PointNavigationEnv(num_tasks=B, num_trajectories=D, horizon=H, seed=0)
         algo = MEMRL(actor, ProximalAscent(steps=K, beta=HYPER["beta"]), lam=HYPER["lam"], alpha=HYPER["alpha"],
-                     meta_batch_size=B, gamma=HYPER["gamma"], baseline="linear" if linear else "none",
-                     normalize_advantages=linear)
+                     meta_batch_size=B, estimator=Estimator(gamma=HYPER["gamma"], normalize_advantages=linear,
+                                                             baseline="linear" if linear else "none"))
         sampler = TrajectorySampler(env, actor, backend="collector" if impl == "torchrl/collector" else "direct")
         sampler.set_tasks(tasks)
         w0 = algo.state_dict()

@@ -52,6 +52,7 @@ from memrl_trl.adaptation import ProximalAscent, TrajectorySampler  # noqa: E402
 from memrl_trl.envs import GridNavigationEnv  # noqa: E402
 from memrl_trl.meta import MEMRL  # noqa: E402
 from memrl_trl.modules import make_policy  # noqa: E402
+from memrl_trl.objectives import Estimator  # noqa: E402
 
 H, K, WIDTH, DEPTH, SIZE = 20, 8, 64, 2, 5
 HYPER = dict(beta=0.02, lam=2.0, alpha=0.1, gamma=0.99)
@@ -74,7 +75,7 @@ def build(impl: str, B: int, D: int):
     if impl.startswith("torchrl"):
         env = GridNavigationEnv(num_tasks=B, num_trajectories=D, size=SIZE, horizon=H, goals=goals, seed=0)
         algo = MEMRL(actor, ProximalAscent(steps=K, beta=HYPER["beta"]), lam=HYPER["lam"], alpha=HYPER["alpha"],
-                     meta_batch_size=B, gamma=HYPER["gamma"])
+                     meta_batch_size=B, estimator=Estimator(gamma=HYPER["gamma"]))
         sampler = TrajectorySampler(env, actor, backend="direct" if impl == "torchrl/direct" else "collector")
         return (lambda: algo.step(sampler)), sampler.close
     if impl == "pure-torch":

@@ -40,7 +40,7 @@ def overrides_for(algo: str, setting: str) -> list[str]:
     if algo == "memrl":
         return ["experiment=tuned"]
     shared = ["experiment=paper", f"algo={algo}", "sampler_backend=direct", "env.num_trajectories=20",
-              "policy.hidden=256", "algo.baseline=leave_one_out", f"algo.meta_optimizer={ADAM}"]
+              "policy.hidden=256", "estimator.baseline=leave_one_out", f"algo.meta_optimizer={ADAM}"]
     lr = "algo.epsilon=0.003" if algo == "reptile" else "algo.alpha=0.003"
     inner = (["inner=sgd", "inner.steps=24", "inner.beta=0.02"] if algo == "maml"
              else ["inner=adam", "inner.steps=24", "inner.beta=0.005"])

@@ -73,7 +73,7 @@ def main(argv=None) -> dict:
     multitask = ["experiment=paper", "algo=multitask", "tasks=uniform", f"algo.meta_batch_size={B}",
                  f"iterations={K * T}", "progress=false",
                  f"env.num_trajectories={cfg.env.num_trajectories}", f"policy.hidden={cfg.policy.hidden}",
-                 f"algo.baseline={cfg.algo.baseline}", f"algo.alpha={cfg.algo.alpha}",
+                 f"estimator.baseline={cfg.estimator.baseline}", f"algo.alpha={cfg.algo.alpha}",
                  "algo.meta_optimizer={_target_:torch.optim.Adam,_partial_:true}" if cfg.algo.meta_optimizer
                  else "algo.meta_optimizer=null", f"eval_interval={max(1, K * T // 10)}",
                  f"checkpoint_interval={max(1, K * T // 10)}", *quick]

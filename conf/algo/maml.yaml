@@ -4,8 +4,4 @@ _target_: memrl_trl.meta.MAML
 _partial_: true
 alpha: 0.1             # α, the meta step size on the meta-gradient
 meta_batch_size: 2     # B, tasks per iteration (as MEMRL's paper setting)
-gamma: ${gamma}
-baseline: none         # "none", "leave_one_out" or "linear" (enters the DiCE surrogate as a baseline term)
-gae_lambda: 1.0        # must stay 1: the DiCE surrogate takes a baseline, not GAE advantages
 meta_optimizer: null   # null: plain ascent step; or e.g. {_target_: torch.optim.Adam, _partial_: true}
-normalize_advantages: false   # true: pytorch-maml-rl's normalised estimator (step sizes free of reward units)

@@ -3,8 +3,4 @@ _target_: memrl_trl.meta.Reptile
 _partial_: true
 epsilon: 0.2           # ε; 0.2 = αλ of the paper's MEMRL, so the two differ only by MEMRL's proximal term
 meta_batch_size: 2     # B, tasks per iteration
-gamma: ${gamma}
-baseline: none         # "none", "leave_one_out" or "linear" (linear feature baseline, fitted leave-one-out)
-gae_lambda: 1.0        # λ of GAE on the linear baseline (1: plain baseline; < 1 needs baseline: linear)
 meta_optimizer: null   # null: plain interpolation step; or a torch.optim partial with lr ε on -(mean θ̃ - w)
-normalize_advantages: false   # true: pytorch-maml-rl's normalised estimator (step sizes free of reward units)

@@ -18,7 +18,7 @@ hydra:
         exclude_keys: [experiment, progress]
   sweeper:
     params:
-      algo.entropy_coeff: 0.0,0.03,0.1
+      estimator.entropy_coeff: 0.0,0.03,0.1
       policy.hidden: 64,256
       inner.steps: 16,24
       seed: 0,1

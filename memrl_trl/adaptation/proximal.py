@@ -176,4 +176,4 @@ class ProximalAscent:
         return (f"the inner gradient norm ‖∇F̃_i(θ^{k})‖ is not finite ({values}) for task(s) {bad} after {k} inner "
                 f"step(s) of size β={self.beta:g}: the iterates θ^k diverged. Likely cause: the inner step size "
                 f"inner.beta={self.beta:g}{solver} is too large for these rewards; lower inner.beta (or set "
-                f"algo.normalize_advantages=true, which makes steps free of reward units).")
+                f"estimator.normalize_advantages=true, which makes steps free of reward units).")

@@ -18,7 +18,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent, per_task_norm
 from memrl_trl.meta.base import MetaAlgorithm, MetaStep, adaptation_metrics
-from memrl_trl.objectives.policy_gradient import PolicyGradientLoss
+from memrl_trl.objectives.estimators import Estimator
 
 __all__ = ["PolicyGradientMeta", "like", "no_adaptation", "per_task_norm", "td_norm"]
 
@@ -44,30 +44,23 @@ class PolicyGradientMeta(MetaAlgorithm):
         inner: the inner solver; its K, β, ν and optimizer drive the plain-PG adaptation (no proximal term).
         alpha: α, the meta step size of w ← w + α · direction (or the meta-optimizer's learning rate).
         meta_batch_size: B, tasks per iteration.
-        gamma: discount γ.
-        baseline: variance-reduction baseline of the estimator (``"none"`` as in the paper, ``"leave_one_out"``
-            or ``"linear"``; see :class:`~memrl_trl.objectives.PolicyGradientLoss`).
+        estimator: the policy-gradient estimator's settings (:class:`~memrl_trl.objectives.Estimator`; ``None``:
+            the paper's eq. 8-9 with γ = 0.99).
         meta_optimizer: ``None`` for that plain step, or a ``torch.optim`` class / partial taking
             ``(params, lr=alpha)`` that receives -direction as the gradient of w.
         lr_name: the config key of the step size, for error messages (Reptile's is ``epsilon``).
-        gae_lambda: λ of GAE on the linear baseline's values (1: the plain baseline; < 1 needs
-            ``baseline="linear"``).
-        normalize_advantages: standardise the estimator's per-step weights per task and average them over each
-            episode's steps (pytorch-maml-rl's loss, :func:`~memrl_trl.objectives.advantage_normalization`), so
-            that step sizes do not depend on the rewards' units; off (the paper's estimator) by default.
 
     FO-MAML and multi-task PG take exactly these arguments; MAML and Reptile add checks of their own.
     """
 
     def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
-                 gamma: float = 0.99, baseline: str = "none",
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, lr_name: str = "alpha",
-                 gae_lambda: float = 1.0, normalize_advantages: bool = False):
+                 estimator: Estimator | None = None,
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, lr_name: str = "alpha"):
         super().__init__(policy, meta_batch_size)
         if not alpha > 0:
             raise ValueError(f"algo.{lr_name} (the meta step size) must be > 0; got {alpha!r}.")
-        self.loss = PolicyGradientLoss(policy, gamma=gamma, baseline=baseline, gae_lambda=gae_lambda,
-                                       normalize_advantages=normalize_advantages)
+        self.estimator = Estimator() if estimator is None else estimator
+        self.loss = self.estimator.loss(policy)
         self.inner, self.alpha = inner, float(alpha)
         self.init_meta_optimizer(meta_optimizer)
 

@@ -24,12 +24,16 @@ class FOMAML(PolicyGradientMeta):
         inner: the inner solver (K, β, ν, optimizer) of the plain-PG adaptation.
         alpha: α, the meta step size (or the meta-optimizer's learning rate).
         meta_batch_size: B, tasks per iteration.
-        gamma: discount γ.
-        baseline: variance-reduction baseline of the estimator.
+        estimator: the policy-gradient estimator's settings (:class:`~memrl_trl.objectives.Estimator`).
         meta_optimizer: ``None`` for the plain step, or a ``torch.optim`` class / partial.
     """
 
     name = "fomaml"
+
+    @classmethod
+    def batches_per_iteration(cls, steps: int) -> int:
+        """K + 1: the inner steps and the outer batch at θ̃."""
+        return int(steps) + 1
 
     def meta_gradient(self, sampler):
         """(1/B) Σ_i ∇̂J_i(θ̃_i) on a fresh outer batch, the adaptation, and the outer diagnostics."""

@@ -53,11 +53,13 @@ from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent, per_task_norm
 from memrl_trl.meta.common import PolicyGradientMeta, like
+from memrl_trl.objectives.estimators import Estimator
 from memrl_trl.objectives.policy_gradient import (
     PolicyGradientLoss,
     advantage_normalization,
     baseline_values,
     discounted_reward_to_go,
+    policy_gradient_surrogate,
 )
 
 __all__ = ["MAML", "DiceObjective", "dice_surrogate", "magic_box"]
@@ -114,20 +116,25 @@ class DiceObjective:
     surrogate of a batch D ~ π(·; θ_i) (:func:`dice_surrogate`), and ``objective.exact(J, params=θ)`` is J_i(θ_i).
 
     Args:
-        loss: the policy-gradient loss whose log-probs, done-masked rewards and observations it reads.
-        gamma: discount γ.
-        baseline: ``"none"``, ``"leave_one_out"`` or ``"linear"``.
-        normalize: pytorch-maml-rl's normalisation (see :func:`dice_surrogate`).
+        loss: the policy-gradient loss whose settings (γ, baseline, normalisation, weights) it uses and whose
+            log-probs, done-masked rewards and observations it reads. With ``weights="advantage"`` the value is
+            the loss's own surrogate mean_D Σ_h log π_h ψ_h (pytorch-maml-rl's inner loss, differentiated as is)
+            instead of DiCE's.
     """
 
-    def __init__(self, loss: PolicyGradientLoss, gamma: float, baseline: str = "none", normalize: bool = False):
-        self.loss, self.gamma, self.baseline, self.normalize = loss, float(gamma), baseline, bool(normalize)
+    def __init__(self, loss: PolicyGradientLoss):
+        self.loss = loss
 
     def __call__(self, batch: TensorDictBase, params: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
-        reward, valid = self.loss.rewards(batch)            # zero after each trajectory's first done
-        value = dice_surrogate(self.loss.log_prob(batch, params), reward, self.gamma, self.baseline, valid=valid,
-                               observation=self.loss.observation(batch), normalize=self.normalize)
-        ret = discounted_reward_to_go(reward, self.gamma)[..., 0].mean(-1)
+        loss = self.loss
+        reward, valid = loss.rewards(batch)            # zero after each trajectory's first done
+        log_prob = loss.log_prob(batch, params)
+        if loss.weights == "advantage":
+            value = policy_gradient_surrogate(log_prob, loss.weights_of(batch, reward, valid), "none", valid)
+        else:
+            value = dice_surrogate(log_prob, reward, loss.gamma, loss.baseline, valid=valid,
+                                   observation=loss.observation(batch), normalize=loss.normalize_advantages)
+        ret = discounted_reward_to_go(reward, loss.gamma)[..., 0].mean(-1)
         diag = TensorDict(objective=value.detach(), **{"return": ret}, return_mean=ret.mean(),
                           batch_size=[])
         return value, diag
@@ -150,15 +157,13 @@ class MAML(PolicyGradientMeta):
             through the update, so ``inner.optimizer`` must be null, i.e. ``inner=sgd``).
         alpha: α, the meta step size on the meta-gradient (or the meta-optimizer's learning rate).
         meta_batch_size: B, tasks per iteration.
-        gamma: discount γ.
-        baseline: ``"none"``, ``"leave_one_out"`` or ``"linear"`` (entering the DiCE surrogate as in Mao et al.
-            2019).
+        estimator: the policy-gradient estimator's settings (:class:`~memrl_trl.objectives.Estimator`). With the
+            paper's weights (``weights="discounted"``) the inner objective is the DiCE surrogate with the
+            estimator's baseline (Mao et al. 2019) and normalisation (:func:`dice_surrogate`); with
+            ``weights="advantage"`` (``estimator=peers``) it is the estimator's own surrogate differentiated through
+            the inner step, as pytorch-maml-rl does (its Hessian lacks DiCE's score-function term). GAE
+            (``gae_lambda`` < 1) and an entropy bonus are refused with the DiCE surrogate.
         meta_optimizer: ``None`` for w ← w + α ∇_w J, or a ``torch.optim`` class / partial.
-        gae_lambda: must be 1: the DiCE surrogate takes a baseline, not GAE advantages (the argument exists so
-            that every algorithm's config has the same keys).
-        normalize_advantages: pytorch-maml-rl's normalisation of the inner estimator, entering the DiCE surrogate
-            as a detached scale and a constant baseline (:func:`dice_surrogate`), so that its first derivative is
-            the normalised estimator of the other algorithms and its Hessian keeps the score-function term.
 
     ``adapt`` (evaluation) runs the same K plain-PG steps without keeping the graph.
     """
@@ -166,21 +171,23 @@ class MAML(PolicyGradientMeta):
     name = "maml"
 
     def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
-                 gamma: float = 0.99, baseline: str = "none",
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, gae_lambda: float = 1.0,
-                 normalize_advantages: bool = False):
-        if gae_lambda != 1.0:
-            raise ValueError(f"MAML's DiCE surrogate takes a baseline, not GAE advantages; set algo.gae_lambda=1 "
-                             f"(got {gae_lambda!r}).")
+                 estimator: Estimator | None = None,
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
+        estimator = Estimator() if estimator is None else estimator
+        if estimator.weights == "discounted" and estimator.gae_lambda != 1.0:
+            raise ValueError(f"MAML's DiCE surrogate takes a baseline, not GAE advantages; set "
+                             f"estimator.gae_lambda=1 (got {estimator.gae_lambda!r}).")
+        if estimator.weights == "discounted" and estimator.entropy_coeff:
+            raise ValueError(f"MAML's DiCE surrogate has no entropy bonus; set estimator.entropy_coeff=0 "
+                             f"(got {estimator.entropy_coeff!r}).")
         if inner.optimizer is not None:
             raise ValueError(
                 "MAML differentiates through plain gradient-ascent inner steps, so the inner solver must have "
                 "optimizer: null (use inner=sgd); FO-MAML and Reptile accept any inner optimizer."
             )
-        super().__init__(policy, inner, meta_batch_size=meta_batch_size, gamma=gamma, baseline=baseline,
-                         alpha=alpha, meta_optimizer=meta_optimizer, normalize_advantages=normalize_advantages)
-        self.gamma, self.baseline, self.normalize_advantages = float(gamma), baseline, bool(normalize_advantages)
-        self.dice = DiceObjective(self.loss, self.gamma, baseline, self.normalize_advantages)
+        super().__init__(policy, inner, meta_batch_size=meta_batch_size, estimator=estimator, alpha=alpha,
+                         meta_optimizer=meta_optimizer)
+        self.dice = DiceObjective(self.loss)
 
     def inner_objective(self, source, theta: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
         """(per-task value ``[B]`` whose derivatives estimate those of J_i, detached diagnostics).
@@ -219,6 +226,11 @@ class MAML(PolicyGradientMeta):
         result = AdaptationResult(theta=theta.detach(), steps=taken, grad_norm=gnorm,
                                   history=TensorDict.stack(history))
         return theta, result
+
+    @classmethod
+    def batches_per_iteration(cls, steps: int) -> int:
+        """K + 1: the inner steps and the outer batch at θ^K."""
+        return int(steps) + 1
 
     def meta_gradient(self, source) -> tuple[TensorDictBase, AdaptationResult, TensorDictBase]:
         """(∇_w (1/B) Σ_i J̃_i(θ^K_i(w)), the adaptation, the outer diagnostics) on the tasks set in ``source``.

@@ -23,7 +23,8 @@ from tensordict import TensorDictBase
 
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
 from memrl_trl.meta.base import MetaAlgorithm, MetaStep, adaptation_metrics
-from memrl_trl.objectives.moreau import MoreauProximalLoss, envelope_gradient
+from memrl_trl.objectives.estimators import Estimator
+from memrl_trl.objectives.moreau import envelope_gradient
 
 __all__ = ["MEMRL"]
 
@@ -42,26 +43,17 @@ class MEMRL(MetaAlgorithm):
         lam: λ > 0, the Moreau proximal weight (paper: 2).
         alpha: α > 0 with α·λ ≤ 1, the meta step size (paper: 0.1).
         meta_batch_size: B, tasks per iteration (paper: 2).
-        gamma: discount γ of the tasks' returns.
-        baseline: variance-reduction baseline of the inner estimator (``"none"`` in the paper, ``"leave_one_out"``
-            or ``"linear"``; see :class:`~memrl_trl.objectives.PolicyGradientLoss`).
+        estimator: the policy-gradient estimator's settings (:class:`~memrl_trl.objectives.Estimator`; ``None``:
+            the paper's eq. 8-9 with γ = 0.99). An ``entropy_coeff`` > 0 there adds c·Ĥ_i(θ) to the inner objective.
         meta_optimizer: ``None`` for step 8 as written, or a ``torch.optim`` class / partial taking
             ``(params, lr=alpha)`` that receives -mean_i λ(θ̃_i - w) as the gradient of w.
-        entropy_coeff: c ≥ 0, an optional entropy bonus c·Ĥ_i(θ) added to the inner objective F̃_i
-            (:class:`~memrl_trl.objectives.MoreauProximalLoss`); 0 (the paper) leaves F̃ as written.
-        gae_lambda: λ of GAE on the linear baseline's values in the inner estimator (1: the plain baseline;
-            < 1 needs ``baseline="linear"`` and trades a bias for a lower variance).
-        normalize_advantages: standardise the estimator's per-step weights per task and average them over each
-            episode's steps (pytorch-maml-rl's loss, :func:`~memrl_trl.objectives.advantage_normalization`), so
-            that step sizes do not depend on the rewards' units; off (the paper's estimator) by default.
     """
 
     name = "memrl"
 
     def __init__(self, policy, inner: ProximalAscent, lam: float = 2.0, alpha: float = 0.1,
-                 meta_batch_size: int = 2, gamma: float = 0.99, baseline: str = "none",
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, entropy_coeff: float = 0.0,
-                 gae_lambda: float = 1.0, normalize_advantages: bool = False):
+                 meta_batch_size: int = 2, estimator: Estimator | None = None,
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
         super().__init__(policy, meta_batch_size)
         if not alpha > 0:
             raise ValueError(f"algo.alpha (the meta step size α) must be > 0; got {alpha!r}.")
@@ -70,8 +62,8 @@ class MEMRL(MetaAlgorithm):
                 f"algo.alpha * algo.lam must be <= 1 so that step 8, w <- (1 - αλ)w + αλ·mean θ̃, is an "
                 f"average; got α={alpha}, λ={lam} (αλ={alpha * lam:g}). Lower algo.alpha to at most {1 / lam:g}."
             )
-        self.loss = MoreauProximalLoss(policy, lam=lam, gamma=gamma, baseline=baseline, entropy_coeff=entropy_coeff,
-                                       gae_lambda=gae_lambda, normalize_advantages=normalize_advantages)
+        self.estimator = Estimator() if estimator is None else estimator
+        self.loss = self.estimator.moreau_loss(policy, lam)
         self.inner, self.lam, self.alpha = inner, float(lam), float(alpha)
         self.init_meta_optimizer(meta_optimizer)
 

@@ -25,12 +25,16 @@ class MultiTask(PolicyGradientMeta):
         inner: the inner solver, used only by ``adapt`` (evaluation).
         alpha: α, the step size (or the meta-optimizer's learning rate).
         meta_batch_size: B, tasks per iteration.
-        gamma: discount γ.
-        baseline: variance-reduction baseline of the estimator.
+        estimator: the policy-gradient estimator's settings (:class:`~memrl_trl.objectives.Estimator`).
         meta_optimizer: ``None`` for the plain step, or a ``torch.optim`` class / partial.
     """
 
     name = "multitask"
+
+    @classmethod
+    def batches_per_iteration(cls, steps: int) -> int:
+        """One batch at w: no inner loop in training."""
+        return 1
 
     def step(self, sampler) -> MetaStep:
         theta = self.w.data.expand(sampler.num_tasks)

@@ -18,6 +18,7 @@ import torch
 from memrl_trl.adaptation.proximal import ProximalAscent
 from memrl_trl.meta.base import MetaStep, adaptation_metrics
 from memrl_trl.meta.common import PolicyGradientMeta, td_norm
+from memrl_trl.objectives.estimators import Estimator
 
 __all__ = ["Reptile"]
 
@@ -30,29 +31,21 @@ class Reptile(PolicyGradientMeta):
         inner: the inner solver (K, β, ν, optimizer) of the plain-PG adaptation.
         epsilon: ε ∈ (0, 1], the outer step size (Reptile's interpolation towards mean θ̃).
         meta_batch_size: B, tasks per iteration.
-        gamma: discount γ.
-        baseline: variance-reduction baseline of the estimator (``"none"``, ``"leave_one_out"`` or ``"linear"``).
+        estimator: the policy-gradient estimator's settings (:class:`~memrl_trl.objectives.Estimator`).
         meta_optimizer: ``None`` for the plain step, or a ``torch.optim`` class / partial with lr ε that
             receives -(mean θ̃ - w) as w's gradient (Nichol et al. also use Adam this way).
-        gae_lambda: λ of GAE on the linear baseline's values (1: the plain baseline; < 1 needs
-            ``baseline="linear"``).
-        normalize_advantages: standardise the estimator's per-step weights per task and average them over each
-            episode's steps (pytorch-maml-rl's loss, :func:`~memrl_trl.objectives.advantage_normalization`), so
-            that step sizes do not depend on the rewards' units; off (the paper's estimator) by default.
     """
 
     name = "reptile"
 
     def __init__(self, policy, inner: ProximalAscent, epsilon: float = 0.2, meta_batch_size: int = 2,
-                 gamma: float = 0.99, baseline: str = "none",
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, gae_lambda: float = 1.0,
-                 normalize_advantages: bool = False):
+                 estimator: Estimator | None = None,
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
         if meta_optimizer is None and not 0 < epsilon <= 1:
             raise ValueError(f"algo.epsilon (Reptile's ε) must be in (0, 1] so that w moves towards mean θ̃ "
                              f"without overshooting; got {epsilon!r}.")
-        super().__init__(policy, inner, meta_batch_size=meta_batch_size, gamma=gamma, baseline=baseline,
-                         alpha=epsilon, meta_optimizer=meta_optimizer, lr_name="epsilon", gae_lambda=gae_lambda,
-                         normalize_advantages=normalize_advantages)
+        super().__init__(policy, inner, meta_batch_size=meta_batch_size, estimator=estimator, alpha=epsilon,
+                         meta_optimizer=meta_optimizer, lr_name="epsilon")
         self.epsilon = float(epsilon)
 
     def step(self, sampler) -> MetaStep:

@@ -99,7 +99,7 @@ def _exclusive_sum(x: torch.Tensor, dim: int) -> torch.Tensor:
 
 
 def linear_feature_values(observation: torch.Tensor, returns: torch.Tensor, valid: torch.Tensor | None = None,
-                          reg: float = 1e-5) -> torch.Tensor:
+                          reg: float = 1e-5, in_sample: bool = False) -> torch.Tensor:
     """Leave-one-trajectory-out values V_j^h = x(s_h^j, h)ᵀ β_{-j} of the linear feature baseline.
 
     Args:
@@ -107,6 +107,9 @@ def linear_feature_values(observation: torch.Tensor, returns: torch.Tensor, vali
         returns: ``[*T, D, H]`` regression targets G_h = Σ_{l≥h} γ^{l-h} r_l (:func:`returns_to_go`).
         valid: ``[*T, D, H]`` bool, the steps that count; the fit uses only those, and V is 0 elsewhere.
         reg: the ridge coefficient (> 0; rllab's 1e-5).
+        in_sample: fit β once on all D trajectories of the task and subtract its values from the same
+            trajectories, as rllab and pytorch-maml-rl do (slightly biased, see the module docstring); the default
+            fits each trajectory's β on the other D - 1.
 
     Returns:
         ``[*T, D, H]`` values in ``returns``' dtype, detached: trajectory j's come from the fit on the other
@@ -115,7 +118,7 @@ def linear_feature_values(observation: torch.Tensor, returns: torch.Tensor, vali
     if returns.dim() < 2:
         raise ValueError(f"returns must be laid out [*tasks, D, H]; got shape {tuple(returns.shape)}.")
     D = returns.shape[-2]
-    if D < 2:
+    if D < 2 and not in_sample:
         raise ValueError("the linear baseline is fitted on the other trajectories of each task, so it needs at least "
                          f"2 trajectories per task (env.num_trajectories >= 2); got D={D}.")
     if not reg > 0:
@@ -130,8 +133,10 @@ def linear_feature_values(observation: torch.Tensor, returns: torch.Tensor, vali
         y = torch.where(valid, returns, 0).to(torch.float64)
         gram = torch.einsum("...hf,...hg->...fg", x, x)                           # [*T, D, F, F]
         xty = torch.einsum("...hf,...h->...f", x, y)                              # [*T, D, F]
-        A = _exclusive_sum(gram, -3)
-        c = _exclusive_sum(xty, -2)
+        if in_sample:
+            A, c = gram.sum(-3, keepdim=True), xty.sum(-2, keepdim=True)     # one β per task
+        else:
+            A, c = _exclusive_sum(gram, -3), _exclusive_sum(xty, -2)
         F = x.shape[-1]
         A = A + reg * torch.eye(F, dtype=A.dtype, device=A.device)
         beta = torch.linalg.solve(A, c.unsqueeze(-1)).squeeze(-1)               # [*T, D, F]: β_{-j}

@@ -65,17 +65,10 @@ class MoreauProximalLoss(PolicyGradientLoss):
     Args:
         actor_network: the policy; its own parameters are the default θ.
         lam: λ > 0, the proximal weight (the paper uses λ = 2).
-        gamma: discount γ.
-        baseline: variance-reduction baseline of the estimator (``"none"`` in the paper, ``"leave_one_out"`` or
-            ``"linear"``).
-        entropy_coeff: c ≥ 0 of the optional entropy bonus ``loss_entropy`` (see
-            :class:`~memrl_trl.objectives.PolicyGradientLoss`); 0 (the paper) leaves it out. With c > 0 the
-            inner problem becomes max_θ J̃_i(θ) + c·Ĥ_i(θ) - λ/2‖θ - w‖².
-        gae_lambda: λ of GAE on the linear baseline's values (1: the plain baseline; < 1 needs
-            ``baseline="linear"``), see :class:`~memrl_trl.objectives.PolicyGradientLoss`.
-        normalize_advantages: standardise the estimator's per-step weights per task and average them over each
-            episode's steps (pytorch-maml-rl's loss, :func:`~memrl_trl.objectives.advantage_normalization`), so
-            that step sizes do not depend on the rewards' units; off (the paper's estimator) by default.
+        **settings: the estimator's settings (gamma, baseline, entropy_coeff, gae_lambda, normalize_advantages,
+            weights, baseline_fit), as for :class:`~memrl_trl.objectives.PolicyGradientLoss`; an
+            :class:`~memrl_trl.objectives.Estimator` builds this loss with ``estimator.moreau_loss(actor, lam)``.
+            With ``entropy_coeff`` c > 0 the inner problem becomes max_θ J̃_i(θ) + c·Ĥ_i(θ) - λ/2‖θ - w‖².
 
     ``forward(td, params=theta, anchor=w)`` takes task-stacked θ ``[*T]`` and the anchor w (shared or
     ``[*T]``). Besides the two losses it returns, detached: ``objective`` (J̃ surrogate per task),
@@ -86,13 +79,10 @@ class MoreauProximalLoss(PolicyGradientLoss):
     >>> (out["loss_objective"] + out["loss_proximal"]).backward()    # doctest: +SKIP
     """
 
-    def __init__(self, actor_network: TensorDictModule, lam: float = 2.0, gamma: float = 0.99,
-                 baseline: str = "none", entropy_coeff: float = 0.0, gae_lambda: float = 1.0,
-                 normalize_advantages: bool = False):
+    def __init__(self, actor_network: TensorDictModule, lam: float = 2.0, **settings):
         if not lam > 0:
             raise ValueError(f"lam must be > 0 (the proximal weight λ; Hydra: algo.lam); got {lam}.")
-        super().__init__(actor_network, gamma=gamma, baseline=baseline, entropy_coeff=entropy_coeff,
-                         gae_lambda=gae_lambda, normalize_advantages=normalize_advantages)
+        super().__init__(actor_network, **settings)
         self.lam = float(lam)
         self._set_out_keys()
 

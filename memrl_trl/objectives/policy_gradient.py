@@ -51,11 +51,14 @@ from torchrl.objectives import LossModule
 
 from memrl_trl.objectives.baselines import gae_advantages, linear_feature_values, returns_to_go
 
-__all__ = ["BASELINES", "PolicyGradientLoss", "advantage_normalization", "baseline_values",
+__all__ = ["BASELINES", "BASELINE_FITS", "WEIGHTS", "PolicyGradientLoss", "advantage_normalization", "baseline_values",
            "discounted_reward_to_go", "distribution_class", "exact_objective", "masked_rewards",
            "policy_gradient_surrogate", "policy_gradient_weights", "sampled_return", "valid_mask"]
 
 BASELINES = ("none", "leave_one_out", "linear")
+#: the estimator's per-step weights: the paper's γ^h-weighted returns (eq. 8), or advantages alone (pytorch-maml-rl)
+WEIGHTS = ("discounted", "advantage")
+BASELINE_FITS = ("leave_one_out", "in_sample")
 
 
 def valid_mask(done: torch.Tensor) -> torch.Tensor:
@@ -115,71 +118,93 @@ def sampled_return(batch: TensorDictBase, gamma: float, reward_key: NestedKey = 
 
 def _check_gae(baseline: str, gae_lambda: float) -> None:
     if not 0.0 <= gae_lambda <= 1.0:
-        raise ValueError(f"gae_lambda (Hydra: algo.gae_lambda) must be in [0, 1]; got {gae_lambda!r}.")
+        raise ValueError(f"gae_lambda (Hydra: estimator.gae_lambda) must be in [0, 1]; got {gae_lambda!r}.")
     if gae_lambda != 1.0 and baseline != "linear":
         raise ValueError(
-            f"gae_lambda={gae_lambda} (Hydra: algo.gae_lambda) computes GAE advantages on the values of the linear "
-            f"baseline, so it needs baseline='linear' (algo.baseline=linear); got baseline={baseline!r}. Set "
-            f"algo.baseline=linear, or algo.gae_lambda=1."
+            f"gae_lambda={gae_lambda} (Hydra: estimator.gae_lambda) computes GAE advantages on the values of the "
+            f"linear baseline, so it needs baseline='linear' (estimator.baseline=linear); got "
+            f"baseline={baseline!r}. Set estimator.baseline=linear, or estimator.gae_lambda=1."
         )
 
 
+def _check_weights(weights: str) -> None:
+    if weights not in WEIGHTS:
+        raise ValueError(f"weights (Hydra: estimator.weights) must be one of {WEIGHTS}; got {weights!r}.")
+
+
 def baseline_values(reward: torch.Tensor, gamma: float, baseline: str = "none", *, valid: torch.Tensor | None = None,
-                    observation: torch.Tensor | None = None,
-                    reward_to_go: torch.Tensor | None = None) -> torch.Tensor | None:
-    """The baseline b^h ``[*T, D, H]`` subtracted from R^h (in R^h's units, γ^h from the episode start), detached.
+                    observation: torch.Tensor | None = None, reward_to_go: torch.Tensor | None = None,
+                    weights: str = "discounted", in_sample: bool = False) -> torch.Tensor | None:
+    """The baseline b^h ``[*T, D, H]`` subtracted from the per-step return, detached.
 
     Args:
         reward: ``[*T, D, H]`` rewards (those after each trajectory's first done are dropped where ``valid`` is
             given; :func:`masked_rewards`).
         gamma: γ.
-        baseline: ``"none"`` (returns ``None``), ``"leave_one_out"`` (mean of R^h over the task's other
-            trajectories) or ``"linear"`` (γ^h V_h of the leave-one-trajectory-out linear feature baseline).
+        baseline: ``"none"`` (returns ``None``), ``"leave_one_out"`` (mean of the return over the task's other
+            trajectories) or ``"linear"`` (the linear feature baseline V_h).
         valid: ``[*T, D, H]`` valid mask (``None``: all steps).
         observation: ``[*T, D, H, *obs]`` states, needed by ``"linear"``.
-        reward_to_go: R^h if already computed (else computed from ``reward``).
+        reward_to_go: the per-step return if already computed (else computed from ``reward``).
+        weights: ``"discounted"``: b is in the units of the paper's R^h = Σ_{l≥h} γ^l r_l (γ^h V_h for the linear
+            baseline); ``"advantage"``: in those of G_h = Σ_{l≥h} γ^{l-h} r_l (V_h), as pytorch-maml-rl.
+        in_sample: fit the linear baseline on all D trajectories and subtract it from the same ones
+            (pytorch-maml-rl) instead of leave-one-trajectory-out.
     """
     if baseline == "none":
         return None
+    _check_weights(weights)
     if valid is not None:
         reward = torch.where(valid, reward, 0)
     if baseline not in BASELINES:
         raise ValueError(f"baseline must be one of {BASELINES}; got {baseline!r}.")
     D = reward.shape[-2]
-    if D < 2:
+    if D < 2 and not (baseline == "linear" and in_sample):
         raise ValueError(f"the {baseline} baseline needs at least 2 trajectories per task "
                          "(env.num_trajectories >= 2).")
     if baseline == "leave_one_out":
-        R = (discounted_reward_to_go(reward, gamma) if reward_to_go is None else reward_to_go).detach()
+        R = (_per_step_return(reward, gamma, weights) if reward_to_go is None else reward_to_go).detach()
         return (R.sum(-2, keepdim=True) - R) / (D - 1)
     if observation is None:
         raise ValueError("the linear baseline needs the observations (it regresses returns on them): pass "
                          "observation=[*T, D, H, ...].")
-    values = linear_feature_values(observation, returns_to_go(reward.detach(), gamma), valid)
-    return _discounts(values, gamma) * values
+    values = linear_feature_values(observation, returns_to_go(reward.detach(), gamma), valid, in_sample=in_sample)
+    return values if weights == "advantage" else _discounts(values, gamma) * values
+
+
+def _per_step_return(reward: torch.Tensor, gamma: float, weights: str) -> torch.Tensor:
+    """R^h = Σ_{l≥h} γ^l r_l (``"discounted"``, eq. 8) or G_h = Σ_{l≥h} γ^{l-h} r_l (``"advantage"``)."""
+    return discounted_reward_to_go(reward, gamma) if weights == "discounted" else returns_to_go(reward, gamma)
 
 
 def policy_gradient_weights(reward: torch.Tensor, gamma: float, baseline: str = "none", *,
                             valid: torch.Tensor | None = None, observation: torch.Tensor | None = None,
-                            gae_lambda: float = 1.0, reward_to_go: torch.Tensor | None = None) -> torch.Tensor:
+                            gae_lambda: float = 1.0, reward_to_go: torch.Tensor | None = None,
+                            weights: str = "discounted", in_sample: bool = False) -> torch.Tensor:
     """The per-step weights ψ_h of the estimator Σ_h ∇log π(a_h|s_h) ψ_h, ``[*T, D, H]``, detached.
 
-    ψ_h = R^h - b^h (:func:`baseline_values`), or γ^h A_h with A the GAE(γ, ``gae_lambda``) advantages on the
-    linear baseline's values when ``gae_lambda`` < 1 (``baseline="linear"`` only). Zero on invalid steps.
-    Arguments as for :func:`baseline_values`.
+    ``weights="discounted"`` (the paper, eq. 8): ψ_h = R^h - b^h with R^h = Σ_{l≥h} γ^l r_l, or γ^h A_h with A
+    the GAE(γ, ``gae_lambda``) advantages on the linear baseline's values when ``gae_lambda`` < 1
+    (``baseline="linear"`` only). ``weights="advantage"`` (pytorch-maml-rl): the same without the γ^h factor,
+    ψ_h = G_h - b_h with G_h = Σ_{l≥h} γ^{l-h} r_l, or A_h. Zero on invalid steps. ``reward_to_go``, when
+    given, must be the per-step return of ``weights``. Other arguments as for :func:`baseline_values`.
     """
     _check_gae(baseline, gae_lambda)
+    _check_weights(weights)
     if valid is not None:
         reward = torch.where(valid, reward, 0)
-    R = (discounted_reward_to_go(reward, gamma) if reward_to_go is None else reward_to_go).detach()
+    R = (_per_step_return(reward, gamma, weights) if reward_to_go is None else reward_to_go).detach()
     if gae_lambda != 1.0:
         if observation is None:
             raise ValueError("GAE on the linear baseline needs the observations: pass observation=[*T, D, H, ...].")
         r = reward.detach()
-        values = linear_feature_values(observation, returns_to_go(r, gamma), valid)
-        psi = _discounts(values, gamma) * gae_advantages(r, values, valid, gamma, gae_lambda)
+        values = linear_feature_values(observation, returns_to_go(r, gamma), valid, in_sample=in_sample)
+        psi = gae_advantages(r, values, valid, gamma, gae_lambda)
+        if weights == "discounted":
+            psi = _discounts(values, gamma) * psi
     else:
-        b = baseline_values(reward, gamma, baseline, valid=valid, observation=observation, reward_to_go=R)
+        b = baseline_values(reward, gamma, baseline, valid=valid, observation=observation, reward_to_go=R,
+                            weights=weights, in_sample=in_sample)
         psi = R if b is None else R - b
     return psi if valid is None else torch.where(valid, psi, 0)
 
@@ -188,20 +213,28 @@ def advantage_normalization(weights: torch.Tensor, valid: torch.Tensor | None = 
                             eps: float = 1e-8) -> tuple[torch.Tensor, torch.Tensor]:
     """(shift m ``[*T, 1, 1]``, scale c ``[*T, D, 1]``) such that (ψ - m)·c is pytorch-maml-rl's normalised weight.
 
-    pytorch-maml-rl (and ProMP, garage) standardise the advantages over the valid steps of each task's batch
-    (mean 0, std 1) and average the per-step terms over each episode's steps, then over episodes. Here that is
-    ψ̂_h = (ψ_h - m) / (σ + eps) / L_j, with m and σ the mean and standard deviation of ψ over the task's valid
-    steps and L_j the number of valid steps of trajectory j, so that the surrogate mean_D Σ_h log π_h ψ̂_h is
-    theirs. Its gradient is free of the rewards' units (a step size means the same on every task and at every
-    stage of training), at the price of a small bias (m, σ and L_j come from the same batch); the paper's
-    estimator (eq. 8-9) is the default, ``normalize_advantages=False``.
+    pytorch-maml-rl (``weighted_normalize`` in ``maml_rl/utils/torch_utils.py``, then ``reinforce_loss``)
+    standardises each task's advantages with a mean and a variance that are means over episodes of each
+    episode's mean over its valid steps (the population variance, no Bessel correction), and averages the
+    per-step terms over each episode's valid steps, then over episodes. Here that is
+    ψ̂_h = (ψ_h - m) / (σ + eps) / L_j with
+
+        m = mean_j (1/L_j) Σ_{h<L_j} ψ_jh,    σ² = mean_j (1/L_j) Σ_{h<L_j} (ψ_jh - m)²,
+
+    and L_j the number of valid steps of trajectory j, so that the surrogate mean_D Σ_h log π_h ψ̂_h is theirs
+    (with equal lengths m and σ are the plain mean and standard deviation over the task's steps). Its gradient is
+    free of the rewards' units (a step size means the same on every task and at every stage of training), at
+    the price of a small bias (m, σ and L_j come from the same batch).
     """
     w = weights.detach()
     mask = torch.ones_like(w, dtype=torch.bool) if valid is None else valid
-    n = mask.sum((-2, -1), keepdim=True).clamp_min(1)
-    m = torch.where(mask, w, 0).sum((-2, -1), keepdim=True) / n
-    var = torch.where(mask, (w - m) ** 2, 0).sum((-2, -1), keepdim=True) / (n - 1).clamp_min(1)
-    lengths = mask.sum(-1, keepdim=True).clamp_min(1)
+    lengths = mask.sum(-1, keepdim=True).clamp_min(1)                                   # [*T, D, 1]
+
+    def episode_weighted_mean(x):                                                       # [*T, 1, 1]
+        return (torch.where(mask, x, 0).sum(-1, keepdim=True) / lengths).mean(-2, keepdim=True)
+
+    m = episode_weighted_mean(w)
+    var = episode_weighted_mean((w - m) ** 2)
     return m, 1.0 / ((var.sqrt() + eps) * lengths)
 
 
@@ -292,6 +325,15 @@ class PolicyGradientLoss(LossModule):
         normalize_advantages: standardise the per-step weights per task and average them over each episode's
             steps, as pytorch-maml-rl's loss does (:func:`advantage_normalization`); off by default (the paper's
             estimator). It makes step sizes independent of the rewards' units.
+        weights: ``"discounted"`` (the paper's eq. 8: R^h with γ^l counted from the episode start) or
+            ``"advantage"`` (pytorch-maml-rl: returns-to-go G_h discounted from step h, minus the baseline, no
+            γ^h factor); see :func:`policy_gradient_weights`.
+        baseline_fit: how the linear baseline is fitted: ``"leave_one_out"`` (each trajectory's values from the
+            fit on the task's other trajectories; unbiased) or ``"in_sample"`` (one fit on the whole batch,
+            subtracted from the same trajectories, as rllab and pytorch-maml-rl).
+
+    :class:`~memrl_trl.objectives.Estimator` holds these settings as one component
+    (``estimator.loss(actor)`` builds this loss).
 
     Every per-step quantity counts only the steps up to and including each trajectory's first done
     (``("next", "done")``; all steps when absent). Multi-dimensional log-probs and entropies are summed over
@@ -338,26 +380,32 @@ class PolicyGradientLoss(LossModule):
     target_actor_network_params: TensorDictBase
 
     def __init__(self, actor_network: TensorDictModule, gamma: float = 0.99, baseline: str = "none",
-                 entropy_coeff: float = 0.0, gae_lambda: float = 1.0, normalize_advantages: bool = False):
+                 entropy_coeff: float = 0.0, gae_lambda: float = 1.0, normalize_advantages: bool = False,
+                 weights: str = "discounted", baseline_fit: str = "leave_one_out"):
         super().__init__()
+        _check_weights(weights)
+        if baseline_fit not in BASELINE_FITS:
+            raise ValueError(f"baseline_fit (Hydra: estimator.baseline_fit) must be one of {BASELINE_FITS}; "
+                             f"got {baseline_fit!r}.")
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1]; got {gamma}.")
         if baseline not in BASELINES:
             raise ValueError(f"baseline must be one of {BASELINES}; got {baseline!r}.")
         if not entropy_coeff >= 0:
-            raise ValueError(f"entropy_coeff (Hydra: algo.entropy_coeff) must be >= 0; got {entropy_coeff!r}.")
+            raise ValueError(f"entropy_coeff (Hydra: estimator.entropy_coeff) must be >= 0; got {entropy_coeff!r}.")
         _check_gae(baseline, gae_lambda)
         self._entropy_kind = _entropy_kind(distribution_class(actor_network))
         if entropy_coeff and self._entropy_kind == "none":
             cls = distribution_class(actor_network)
             raise ValueError(
-                f"entropy_coeff > 0 (Hydra: algo.entropy_coeff) needs a policy distribution with an analytic "
+                f"entropy_coeff > 0 (Hydra: estimator.entropy_coeff) needs a policy distribution with an analytic "
                 f"entropy() or a reparameterised rsample() (for a sampled estimate); {cls.__name__} has neither. "
-                f"Set algo.entropy_coeff=0 or use such a distribution."
+                f"Set estimator.entropy_coeff=0 or use such a distribution."
             )
         self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
         self.gamma, self.baseline, self.entropy_coeff = float(gamma), baseline, float(entropy_coeff)
         self.gae_lambda, self.normalize_advantages = float(gae_lambda), bool(normalize_advantages)
+        self.weights, self.baseline_fit = weights, baseline_fit
         self._set_in_keys()
 
     def _set_in_keys(self) -> None:
@@ -397,9 +445,10 @@ class PolicyGradientLoss(LossModule):
                 ent = None
         if ent is None:
             if not dist.has_rsample:
-                raise ValueError(f"entropy_coeff > 0 (Hydra: algo.entropy_coeff) needs a policy distribution with an "
-                                 f"analytic entropy() or a reparameterised rsample(); {type(dist).__name__} has "
-                                 f"neither. Set algo.entropy_coeff=0 or use such a distribution.")
+                raise ValueError(f"entropy_coeff > 0 (Hydra: estimator.entropy_coeff) needs a policy distribution "
+                                 f"with an analytic entropy() or a reparameterised rsample(); "
+                                 f"{type(dist).__name__} has neither. Set estimator.entropy_coeff=0 or use such a "
+                                 f"distribution.")
             ent = -dist.log_prob(dist.rsample())
         return _sum_event_dims(ent, tensordict.batch_dims)
 
@@ -428,9 +477,24 @@ class PolicyGradientLoss(LossModule):
         ``params`` is unused: J already depends on it. The entropy bonus is measured on sampled states and has no
         exact counterpart here, so a loss with ``entropy_coeff`` > 0 refuses."""
         if self.entropy_coeff:
-            raise ValueError("algo.entropy_coeff is a bonus on sampled states and has no exact counterpart here; "
-                             "set algo.entropy_coeff=0 with exact=true.")
+            raise ValueError("estimator.entropy_coeff is a bonus on sampled states and has no exact counterpart here; "
+                             "set estimator.entropy_coeff=0 with exact=true.")
         return exact_objective(J)
+
+    def weights_of(self, tensordict: TensorDictBase, reward: torch.Tensor, valid: torch.Tensor | None,
+                   reward_to_go: torch.Tensor | None = None) -> torch.Tensor:
+        """The estimator's per-step weights ψ_h ``[*T, D, H]`` of a batch (detached; zero on invalid steps):
+        :func:`policy_gradient_weights` with this loss's settings, normalised when ``normalize_advantages``."""
+        w = policy_gradient_weights(reward, self.gamma, self.baseline, valid=valid,
+                                    observation=self.observation(tensordict), gae_lambda=self.gae_lambda,
+                                    reward_to_go=reward_to_go if self.weights == "discounted" else None,
+                                    weights=self.weights, in_sample=self.baseline_fit == "in_sample")
+        if self.normalize_advantages:
+            m, c = advantage_normalization(w, valid)
+            w = (w - m) * c
+            if valid is not None:
+                w = torch.where(valid, w, 0)
+        return w
 
     def forward(self, tensordict: TensorDictBase, params: TensorDictBase | None = None) -> TensorDictBase:
         if tensordict.ndim < 2:
@@ -440,14 +504,7 @@ class PolicyGradientLoss(LossModule):
             )
         reward, valid = self.rewards(tensordict)                # [*T, D, H], zero after each first done
         R = discounted_reward_to_go(reward, self.gamma)
-        weights = policy_gradient_weights(reward, self.gamma, self.baseline, valid=valid,
-                                          observation=self.observation(tensordict), gae_lambda=self.gae_lambda,
-                                          reward_to_go=R)
-        if self.normalize_advantages:
-            m, c = advantage_normalization(weights, valid)
-            weights = (weights - m) * c
-            if valid is not None:
-                weights = torch.where(valid, weights, 0)
+        weights = self.weights_of(tensordict, reward, valid, R)
         dist = self.dist(tensordict, params)
         surrogate = policy_gradient_surrogate(self._log_prob(dist, tensordict), weights, "none", valid)
         ret = R[..., 0].mean(-1).detach()

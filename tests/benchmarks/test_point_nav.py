@@ -8,6 +8,7 @@ from memrl_trl.adaptation import ProximalAscent, TrajectorySampler
 from memrl_trl.envs import PointNavigationEnv
 from memrl_trl.meta import MEMRL
 from memrl_trl.modules.gaussian import make_gaussian_policy
+from memrl_trl.objectives import Estimator
 from tests.helpers import run_quick_benchmark
 
 #: runs whole trainings, scripts or notebooks: the `slow` tier (make test; make test-fast skips it)
@@ -21,7 +22,7 @@ B, D, H, K = 3, 4, 10, 2
 def _project(tasks, hyper=HYPER):
     actor = make_gaussian_policy(obs_dim=2, action_dim=2, hidden=16, seed=0)
     algo = MEMRL(actor, ProximalAscent(steps=K, beta=hyper["beta"]), lam=hyper["lam"], alpha=hyper["alpha"],
-                 meta_batch_size=B, gamma=hyper["gamma"])
+                 meta_batch_size=B, estimator=Estimator(gamma=hyper["gamma"]))
     sampler = TrajectorySampler(PointNavigationEnv(B, D, horizon=H, seed=0), actor, backend="direct")
     sampler.set_tasks(tasks)
     return actor, algo, sampler

@@ -8,6 +8,7 @@ from memrl_trl.adaptation import ProximalAscent, TrajectorySampler
 from memrl_trl.envs import ACTIONS, GridNavigationEnv
 from memrl_trl.meta import MEMRL
 from memrl_trl.modules import make_policy
+from memrl_trl.objectives import Estimator
 from tests.helpers import RecordingSampler, run_quick_benchmark
 
 #: runs whole trainings, scripts or notebooks: the `slow` tier (make test; make test-fast skips it)
@@ -19,7 +20,7 @@ HYPER = dict(beta=0.05, lam=2.0, alpha=0.1, gamma=0.99)
 def _project(goals, D, H, K, backend="direct"):
     actor = make_policy(hidden=8, seed=0)
     algo = MEMRL(actor, ProximalAscent(steps=K, beta=HYPER["beta"]), lam=HYPER["lam"], alpha=HYPER["alpha"],
-                 meta_batch_size=len(goals), gamma=HYPER["gamma"])
+                 meta_batch_size=len(goals), estimator=Estimator(gamma=HYPER["gamma"]))
     env = GridNavigationEnv(len(goals), D, horizon=H, goals=goals)
     return actor, algo, TrajectorySampler(env, actor, backend=backend)
 

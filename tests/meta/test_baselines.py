@@ -10,7 +10,7 @@ from memrl_trl.envs import GridNavigationEnv
 from memrl_trl.exact import ExactOracle, TabularGrid
 from memrl_trl.meta import FOMAML, MultiTask, Reptile
 from memrl_trl.modules import make_policy, stack_params
-from memrl_trl.objectives import PolicyGradientLoss
+from memrl_trl.objectives import Estimator, PolicyGradientLoss
 from tests.helpers import RecordingSampler, compose_cfg
 
 GOALS = torch.tensor([[3.0, 2.0], [-2.0, -3.0]])
@@ -160,7 +160,8 @@ def test_state_dict_round_trip(cls):
 @pytest.mark.parametrize("baseline,gae_lambda", [("leave_one_out", 1.0), ("linear", 1.0), ("linear", 0.8)])
 def test_multitask_sampled_update_uses_the_configured_baseline_and_gae(baseline, gae_lambda):
     actor, sampler = _sampled()
-    algo = MultiTask(actor, ProximalAscent(steps=2, beta=0.2), alpha=0.5, baseline=baseline, gae_lambda=gae_lambda)
+    algo = MultiTask(actor, ProximalAscent(steps=2, beta=0.2), alpha=0.5,
+                     estimator=Estimator(baseline=baseline, gae_lambda=gae_lambda))
     w0 = algo.w.data.clone()
     algo.step(sampler)
     loss = PolicyGradientLoss(actor, gamma=0.99, baseline=baseline, gae_lambda=gae_lambda)
@@ -174,17 +175,15 @@ def test_multitask_sampled_update_uses_the_configured_baseline_and_gae(baseline,
 
 
 @pytest.mark.parametrize("name", ["memrl", "fomaml", "multitask", "reptile", "maml"])
-def test_every_algorithm_config_has_gae_lambda_and_hands_it_to_its_loss(name):
-    cfg = compose_cfg([f"algo={name}"])
-    assert cfg.algo.gae_lambda == 1.0
+def test_every_algorithm_takes_the_runs_estimator_and_hands_it_to_its_loss(name):
+    cfg = compose_cfg([f"algo={name}", "estimator.baseline=linear", "estimator.gae_lambda=0.9"])
+    assert "gae_lambda" not in cfg.algo and "baseline" not in cfg.algo        # one estimator, not one per algorithm
     policy, inner = make_policy(hidden=4), ProximalAscent(steps=1)
-    algo = instantiate(cfg.algo)(policy=policy, inner=inner)
-    assert algo.loss.gae_lambda == 1.0 and algo.loss.baseline == "none"
-    if name == "maml":
-        with pytest.raises(ValueError, match="not GAE advantages"):
-            instantiate(cfg.algo, baseline="linear", gae_lambda=0.9)(policy=policy, inner=inner)
+    if name == "maml":                                                        # DiCE takes a baseline, not GAE
+        with pytest.raises(ValueError, match="gae_lambda=1"):
+            instantiate(cfg.algo)(policy=policy, inner=inner, estimator=instantiate(cfg.estimator))
         return
-    algo = instantiate(cfg.algo, baseline="linear", gae_lambda=0.9)(policy=policy, inner=inner)
-    assert algo.loss.gae_lambda == 0.9 and algo.loss.baseline == "linear"
-    with pytest.raises(ValueError, match=r"algo\.gae_lambda.*algo\.baseline"):
-        instantiate(cfg.algo, gae_lambda=0.9)(policy=policy, inner=inner)
+    algo = instantiate(cfg.algo)(policy=policy, inner=inner, estimator=instantiate(cfg.estimator))
+    assert algo.loss.gae_lambda == 0.9 and algo.loss.baseline == "linear" and algo.loss.weights == "discounted"
+    with pytest.raises(ValueError, match=r"estimator\.gae_lambda.*estimator\.baseline"):
+        instantiate(cfg.algo)(policy=policy, inner=inner, estimator=Estimator(gae_lambda=0.9))

@@ -9,6 +9,7 @@ from memrl_trl.meta import FOMAML, MAML
 from memrl_trl.meta.maml import dice_surrogate
 from memrl_trl.modules import make_policy, stack_params
 from memrl_trl.objectives import (
+    Estimator,
     PolicyGradientLoss,
     discounted_reward_to_go,
     policy_gradient_surrogate,
@@ -131,9 +132,9 @@ def test_maml_needs_plain_gradient_inner_steps():
 
 def test_maml_takes_a_baseline_but_not_gae_advantages():
     actor = make_policy(hidden=8, seed=0)
-    with pytest.raises(ValueError, match=r"DiCE surrogate takes a baseline, not GAE advantages.*algo\.gae_lambda=1"):
-        MAML(actor, ProximalAscent(steps=2, beta=0.1), baseline="linear", gae_lambda=0.9)
-    maml = MAML(actor, ProximalAscent(steps=2, beta=0.1), baseline="linear", gae_lambda=1.0)
+    with pytest.raises(ValueError, match=r"not GAE advantages.*estimator\.gae_lambda=1"):
+        MAML(actor, ProximalAscent(steps=2, beta=0.1), estimator=Estimator(baseline="linear", gae_lambda=0.9))
+    maml = MAML(actor, ProximalAscent(steps=2, beta=0.1), estimator=Estimator(baseline="linear"))
     assert maml.loss.baseline == "linear" and maml.loss.gae_lambda == 1.0
 
 
@@ -144,7 +145,7 @@ def test_maml_inner_objective_is_the_dice_surrogate_of_its_batch(baseline):
     actor = make_policy(hidden=8, seed=0)
     sampler = RecordingSampler(TrajectorySampler(env, actor))
     sampler.set_tasks(GOALS)
-    maml = MAML(actor, ProximalAscent(steps=1, beta=0.1), gamma=0.9, baseline=baseline)
+    maml = MAML(actor, ProximalAscent(steps=1, beta=0.1), estimator=Estimator(gamma=0.9, baseline=baseline))
     theta = stack_params(maml.w.data, 2).requires_grad_(True)
     value, diag = maml.inner_objective(sampler, theta)
     batch = sampler.batches[0]

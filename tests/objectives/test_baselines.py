@@ -141,7 +141,7 @@ def test_loss_weights_with_gae_and_with_lambda_one():
 def test_gae_lambda_needs_the_linear_baseline():
     actor = make_policy(hidden=4)
     for baseline in ("none", "leave_one_out"):
-        with pytest.raises(ValueError, match=r"algo\.gae_lambda.*algo\.baseline"):
+        with pytest.raises(ValueError, match=r"estimator\.gae_lambda.*estimator\.baseline"):
             PolicyGradientLoss(actor, baseline=baseline, gae_lambda=0.95)
     with pytest.raises(ValueError, match=r"gae_lambda.*in \[0, 1\]"):
         PolicyGradientLoss(actor, baseline="linear", gae_lambda=1.5)

@@ -7,7 +7,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from memrl_trl.envs import GridNavigationEnv
 from memrl_trl.modules import make_policy, stack_params
-from memrl_trl.objectives import MoreauProximalLoss, PolicyGradientLoss
+from memrl_trl.objectives import Estimator, MoreauProximalLoss, PolicyGradientLoss
 
 
 def _batch(actor, goals, D=4, H=6):
@@ -84,7 +84,7 @@ def test_memrl_passes_the_coefficient_to_its_inner_loss_and_refuses_it_with_exac
     from memrl_trl.meta import MEMRL
 
     actor = make_policy(hidden=4, seed=0)
-    algo = MEMRL(actor, ProximalAscent(steps=1), entropy_coeff=0.2)
+    algo = MEMRL(actor, ProximalAscent(steps=1), estimator=Estimator(entropy_coeff=0.2))
     assert algo.loss.entropy_coeff == 0.2
     assert MEMRL(make_policy(hidden=4), ProximalAscent(steps=1)).loss.entropy_coeff == 0.0
     oracle = ExactOracle(TabularGrid(horizon=6, start=(0, 0)), actor, num_tasks=3)

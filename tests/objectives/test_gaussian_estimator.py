@@ -164,7 +164,7 @@ def test_tanh_normal_sampled_entropy_and_its_gradient_are_unbiased():
 def test_entropy_bonus_refuses_a_distribution_with_neither_entropy_nor_rsample():
     actor = ProbabilisticActor(TensorDictModule(nn.Linear(1, 2), in_keys=["observation"], out_keys=["param"]),
                                in_keys=["param"], out_keys=["action"], distribution_class=Delta)
-    with pytest.raises(ValueError, match=r"algo\.entropy_coeff.*Delta has neither"):
+    with pytest.raises(ValueError, match=r"estimator\.entropy_coeff.*Delta has neither"):
         PolicyGradientLoss(actor, entropy_coeff=0.1)
     assert PolicyGradientLoss(actor).entropy_coeff == 0.0                          # no bonus: nothing to refuse
 
@@ -177,5 +177,5 @@ def test_entropy_that_fails_at_run_time_without_rsample_is_refused_then():
     loss = PolicyGradientLoss(actor, entropy_coeff=0.1)
     batch = TensorDict({"observation": torch.ones(1, 2, 3, 1), "action": torch.ones(1, 2, 3, 1),
                         "next": {"reward": torch.zeros(1, 2, 3, 1)}}, batch_size=[1, 2, 3])
-    with pytest.raises(ValueError, match=r"algo\.entropy_coeff.*Poisson has neither"):
+    with pytest.raises(ValueError, match=r"estimator\.entropy_coeff.*Poisson has neither"):
         loss(batch)

@@ -27,15 +27,16 @@ def test_weights_are_standardised_per_task_and_averaged_over_each_episode():
     valid[0, 1, 3:] = False
     m, c = advantage_normalization(psi, valid)
     for i in range(2):
-        vals = psi[i][valid[i]]
-        mean, std = vals.mean(), vals.std()
+        # pytorch-maml-rl's weighted_normalize: mean and variance are means over episodes of per-episode means
+        mean = torch.stack([psi[i, j][valid[i, j]].mean() for j in range(4)]).mean()
+        std = torch.stack([((psi[i, j][valid[i, j]] - mean) ** 2).mean() for j in range(4)]).mean().sqrt()
+        assert i == 1 or not torch.isclose(mean, psi[i][valid[i]].mean())   # episode 1 (3 steps) weighs as one of 6
         torch.testing.assert_close(m[i, 0, 0], mean)
         for j in range(4):
             torch.testing.assert_close(c[i, j, 0], 1 / ((std + 1e-8) * valid[i, j].sum()))
     normed = (psi - m) * c * valid
-    # every task's standardised weights sum to 0 over its valid steps (times the 1/L_j of each episode)
-    torch.testing.assert_close((normed * valid.sum(-1, keepdim=True)).sum((-2, -1)), torch.zeros(2), atol=1e-4,
-                               rtol=0)
+    # every task's standardised weights, each episode's averaged over its valid steps, sum to 0 over episodes
+    torch.testing.assert_close(normed.sum((-2, -1)), torch.zeros(2), atol=1e-4, rtol=0)
 
 
 def test_loss_is_pytorch_maml_rls_reinforce_loss_by_hand():
@@ -52,8 +53,10 @@ def test_loss_is_pytorch_maml_rls_reinforce_loss_by_hand():
     lp = loss.log_prob(batch, th2)
     total = 0
     for i in range(lp.shape[0]):
-        vals = psi[i][valid[i]]
-        a = (psi[i] - vals.mean()) / (vals.std() + 1e-8)
+        L = valid[i].sum(-1)
+        mean = ((psi[i] * valid[i]).sum(-1) / L).mean()
+        std = ((((psi[i] - mean) * valid[i]) ** 2).sum(-1) / L).mean().sqrt()
+        a = (psi[i] - mean) / (std + 1e-8)
         per_episode = (lp[i] * a * valid[i]).sum(-1) / valid[i].sum(-1)
         total = total - per_episode.mean()
     want = torch.autograd.grad(total, list(th2.values(True, True)))
