@@ -23,11 +23,14 @@ class MetaStep:
         adaptation: the inner solve on the meta-batch (θ̃ ``[B]``, steps, per-step diagnostics).
         meta_gradient: the ascent direction applied to w (for MEMRL, mean_i λ(θ̃_i - w)).
         metrics: scalar diagnostics, already namespaced (``train/...``).
+        post_batch: a batch the step already sampled at θ̃ (MAML-TRPO's post-adaptation episodes), which the
+            trainer's training metrics then reuse instead of drawing one more; ``None``: it draws one.
     """
 
     adaptation: AdaptationResult
     meta_gradient: TensorDictBase
     metrics: dict[str, float] = field(default_factory=dict)
+    post_batch: TensorDictBase | None = None
 
 
 def adaptation_metrics(result: AdaptationResult, shard: TaskShard | None = None,
@@ -71,6 +74,12 @@ class MetaAlgorithm:
         self.meta_batch_size = int(meta_batch_size)
         self.meta_optimizer: torch.optim.Optimizer | None = None
         self.shard = TaskShard(self.meta_batch_size)
+
+    @classmethod
+    def batches_per_iteration(cls, steps: int) -> int:
+        """How many batches of D trajectories of the B tasks one meta-iteration samples with K = ``steps`` inner
+        steps (the transition budget, ``transitions=``, divides by it). MEMRL and Reptile: K (one per inner step)."""
+        return int(steps)
 
     def task_mean(self, per_task):
         """The mean over the meta-batch's B tasks of per-task values ``[tasks of this process, ...]`` (a tensor or a
