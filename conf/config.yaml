@@ -9,6 +9,7 @@ defaults:
   - policy: mlp
   - algo: memrl
   - inner: sgd
+  - estimator: paper     # the policy-gradient estimator every algorithm of the run shares (eq. 8-9)
   - evaluator: exact
   - logger: csv
   - _self_
@@ -21,6 +22,8 @@ defaults:
 seed: 0
 gamma: 0.99                # discount γ of every task's return J_i
 iterations: 120            # meta-iterations T (the paper's Figure 1 shows t = 120)
+transitions: null          # or a budget of sampled training transitions (with iterations: null): iterations =
+                           # transitions // (batches per iteration x B x D x H), so every algorithm samples as much
 eval_interval: 10          # evaluation on the evaluation tasks every N iterations (and at t = 0 and T)
 checkpoint_interval: 10    # checkpoints/last.pt every N iterations (and after t = 0, at the end, on SIGINT/SIGTERM)
 resume: true               # a run dir that holds a checkpoint continues from it; false (or no checkpoint) starts

@@ -56,6 +56,13 @@ def _train_one(args: tuple[list[str], str]) -> dict:
     return train(cfg, out)
 
 
+def apply_transition_budget(cfg) -> int:
+    """The run's iterations: its own, or those its budget of sampled transitions gives its algorithm."""
+    from memrl_trl.trainer import apply_transition_budget as apply
+
+    return int(apply(cfg).iterations)
+
+
 def run_trainings(name: str, jobs: dict[str, list[str]], workers: int = 1, fresh: bool = False) -> dict[str, dict]:
     """Train every ``tag -> overrides`` job (cached by run dir) and return ``tag -> summary``."""
     base = RUNS / name
@@ -63,7 +70,7 @@ def run_trainings(name: str, jobs: dict[str, list[str]], workers: int = 1, fresh
     for tag, overrides in jobs.items():
         out = base / tag
         summary_file = out / "summary.json"
-        iterations = int(compose(overrides).iterations)
+        iterations = apply_transition_budget(compose(overrides))
         if fresh and out.exists():
             import shutil
 

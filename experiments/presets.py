@@ -197,7 +197,8 @@ def settings_of(cfg) -> dict:
         "inner_optimizer": None if inner.get("optimizer") is None else str(inner.optimizer._target_),
         **{name: float(algo[name]) for name in ("lam", "alpha", "epsilon") if name in algo},
         "B": int(algo.meta_batch_size), "D": int(env.num_trajectories), "H": int(env.horizon),
-        "baseline": str(algo.baseline), "normalize_advantages": bool(algo.get("normalize_advantages", False)),
+        "baseline": str(cfg.estimator.baseline), "normalize_advantages": bool(cfg.estimator.normalize_advantages),
+        "weights": str(cfg.estimator.weights),
         "meta_optimizer": None if opt is None else str(opt._target_),
         "gamma": float(cfg.gamma), "num_eval_tasks": cfg.tasks.get("num_eval_tasks"),
     }
@@ -206,7 +207,10 @@ def settings_of(cfg) -> dict:
 def plan(preset: str, algos: list[str], extra: list[str], T: int | None) -> tuple[int, dict[str, dict]]:
     """MEMRL's T and, per algorithm, its settings, batches per iteration, iterations and sampled transitions."""
     memrl_cfg = compose(base_overrides(preset, "memrl", extra))
-    T = int(memrl_cfg.iterations) if T is None else int(T)
+    if T is None:     # the preset's iterations, or those its budget of transitions gives MEMRL
+        from memrl_trl.trainer import apply_transition_budget
+
+        T = int(apply_transition_budget(memrl_cfg).iterations)
     sizes = accepted(preset, COUNT_SIZES)
     cost = {a: batches_per_iteration([*base_overrides(preset, a, extra), *sizes]) for a in {"memrl", *algos}}
     budget = T * cost["memrl"]
@@ -548,7 +552,8 @@ def main(argv=None) -> dict:
     KE = K if args.eval_steps is None else args.eval_steps
     repeats = int(memrl_cfg.evaluator.get("repeats", 3)) if args.repeats is None else args.repeats
     T, settings = plan(args.preset, args.algos, extra, args.iterations)
-    jobs = {f"{a}_seed_{s}": [*base_overrides(args.preset, a, extra), f"iterations={c['iterations']}",
+    jobs = {f"{a}_seed_{s}": [*base_overrides(args.preset, a, extra), "transitions=null",
+                              f"iterations={c['iterations']}",
                               f"eval_interval={c['eval_interval']}", f"checkpoint_interval={c['eval_interval']}",
                               f"seed={s}"]
             for a, c in settings.items() for s in args.seeds}

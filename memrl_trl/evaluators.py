@@ -303,6 +303,9 @@ class SampledEvaluator(_Evaluator):
         seed: the run's seed (for the extra draws' streams).
         curve: score every inner iterate θ^k (``episodes`` more episodes per k); ``False`` scores only k = 0
             (w) and k = K (θ̃).
+        adapted_step: ``None``: the ``adapted`` scores are those of θ̃ = θ^K, the algorithm's own K; k ≥ 1: those
+            of θ^k (the first k inner steps, ``min(k, K)``), e.g. 1 for the peers' one-step protocol whatever the
+            algorithm's K. The ``curve`` keeps every k either way.
 
     Per task: ``sampled_meta_return`` and ``sampled_adapted_return`` (discounted), ``sampled_undiscounted_*``,
     each with its ``*_ci95`` [low, high], ``inner_steps``, and the ``curve`` of both returns against k. When the
@@ -323,8 +326,12 @@ class SampledEvaluator(_Evaluator):
              "sampled_success": "sampled_{}_success"}
 
     def __init__(self, env, policy, gamma: float, repeats: int = 3, episodes: int | None = None, seed: int = 0,
-                 curve: bool = True):
+                 curve: bool = True, adapted_step: int | None = None):
         super().__init__(env, policy, gamma, repeats, seed, curve)
+        if adapted_step is not None and (int(adapted_step) != adapted_step or adapted_step < 1):
+            raise ValueError(f"evaluator.adapted_step must be null (the algorithm's K) or an integer >= 1; got "
+                             f"{adapted_step!r}.")
+        self.adapted_step = None if adapted_step is None else int(adapted_step)
         self.batches = _batches(env, episodes)
         self.keep = int(getattr(env, "figure_trajectories", 0) or 0)
 
@@ -340,7 +347,7 @@ class SampledEvaluator(_Evaluator):
 
     def _draw(self, algo, sampler, tasks, K: int, first: bool) -> dict:
         points, result = adaptation_iterates(algo, sampler, K)
-        ks = list(range(K + 1)) if self.curve else [0, K]
+        ks = list(range(K + 1)) if self.curve else sorted({0, self._adapted_k(K), K})
         full = curve_points(points, K)
         scored = {}
         with torch.no_grad():
@@ -352,6 +359,9 @@ class SampledEvaluator(_Evaluator):
             out["trajectories"] = _positions(batch, self.keep)
         return out
 
+    def _adapted_k(self, K: int) -> int:
+        return K if self.adapted_step is None else min(self.adapted_step, K)
+
     def _combine(self, draws: list[dict], K: int) -> dict:
         ks = draws[0]["ks"]
         R = len(draws)
@@ -360,7 +370,7 @@ class SampledEvaluator(_Evaluator):
         means: dict = {}
         for name in [metric for metric in self._KEYS if metric in draws[0]["scores"][0]]:
             per_draw = {k: torch.stack([d["scores"][k][name] for d in draws]) for k in ks}   # [R, N, episodes]
-            for which, k in (("meta", 0), ("adapted", K)):
+            for which, k in (("meta", 0), ("adapted", self._adapted_k(K))):
                 key = self._KEYS[name].format(which)
                 x = per_draw[k]
                 out[key] = x.mean((0, 2)).tolist()

@@ -38,6 +38,7 @@ What a run guarantees:
 
 from __future__ import annotations
 
+import copy
 import inspect
 import logging
 import math
@@ -52,8 +53,8 @@ from typing import TYPE_CHECKING
 import torch
 import torch.distributed as dist
 from hydra.errors import InstantiationException
-from hydra.utils import get_method, instantiate
-from omegaconf import DictConfig, OmegaConf
+from hydra.utils import get_class, get_method, instantiate
+from omegaconf import DictConfig, OmegaConf, open_dict
 from tensordict import TensorDict, TensorDictBase
 from tqdm.auto import tqdm
 
@@ -82,7 +83,7 @@ from memrl_trl.rundir import (
     write_json,
 )
 from memrl_trl.streams import PHASES, TaskStreams
-from memrl_trl.validation import NonFiniteError, all_finite, check_run_config, describe_nonfinite
+from memrl_trl.validation import ConfigError, NonFiniteError, all_finite, check_run_config, describe_nonfinite
 
 if TYPE_CHECKING:
     from torchrl.envs import EnvBase
@@ -130,6 +131,8 @@ class _FiniteSampler(TrajectorySampler):
     quantity named, before the policy's distribution rejects it with an unrelated message."""
 
     hint = "a step size is too large"
+    #: transitions sampled so far (every batch's B·D·H)
+    transitions = 0
 
     def sample(self, params: TensorDictBase | None = None) -> TensorDictBase:
         if params is not None and not all_finite(params):
@@ -137,6 +140,7 @@ class _FiniteSampler(TrajectorySampler):
                 f"the policy parameters handed to the sampler (w, an inner iterate θ^k, or θ̃) are not finite "
                 f"({describe_nonfinite(params, params.batch_dims)}). Likely cause: {self.hint}.")
         batch = super().sample(params)
+        self.transitions += batch.numel()
         action = batch.get("action", None)
         if isinstance(action, torch.Tensor) and not all_finite(action):
             # finite parameters so large that the policy's distribution overflows (e.g. exp of a huge log-std)
@@ -151,14 +155,14 @@ class _FiniteSampler(TrajectorySampler):
 def _inner_hint(cfg: DictConfig) -> str:
     beta = cfg.inner.get("beta") if cfg.get("inner") is not None else None
     return (f"the inner step size inner.beta={beta} is too large for these rewards; lower it (or set "
-            f"algo.normalize_advantages=true, which makes steps free of reward units)")
+            f"estimator.normalize_advantages=true, which makes steps free of reward units)")
 
 
 def _step_hint(cfg: DictConfig) -> str:
     """Either step size: what the sampler says, which cannot tell w from an inner iterate."""
     beta = cfg.inner.get("beta") if cfg.get("inner") is not None else None
     return (f"a step size too large for these rewards: the meta step algo.alpha={cfg.algo.get('alpha')} or the "
-            f"inner step inner.beta={beta}; lower it (or set algo.normalize_advantages=true, which makes steps "
+            f"inner step inner.beta={beta}; lower it (or set estimator.normalize_advantages=true, which makes steps "
             f"free of reward units)")
 
 
@@ -222,6 +226,8 @@ class RunComponents:
             with one process): ``train_env`` and ``train_sampler`` run its tasks only.
         train_streams: the per-task random streams of ``train_sampler`` (:mod:`memrl_trl.streams`), one slot per
             task of ``shard``; the trainer keys them by (iteration, phase) before each phase's batches.
+        train_trajectories: the trajectory sampler of the training tasks (``train_sampler`` itself, or the one
+            inside the exact oracle); its ``transitions`` counts every transition it sampled.
 
     The fields cannot be reassigned; the components themselves are live objects. :meth:`close` closes both
     samplers (a Collector's workers), which every user of :func:`build` must do when done.
@@ -239,6 +245,7 @@ class RunComponents:
     task_rng: torch.Generator
     shard: TaskShard
     train_streams: TaskStreams
+    train_trajectories: TrajectorySampler
 
     def close(self) -> None:
         """Close the training and the evaluation sampler (or oracle)."""
@@ -274,11 +281,11 @@ def build(cfg: DictConfig) -> RunComponents:
     eval_env = make_env(num_tasks=len(eval_tasks), seed=cfg.seed + 1)
     eval_env.set_task(eval_tasks)
     policy = build_policy(cfg, train_env, cfg.seed)
-    algo = _instantiate(cfg.algo)(policy=policy, inner=_instantiate(cfg.inner))
+    algo = _instantiate(cfg.algo)(policy=policy, inner=_instantiate(cfg.inner), estimator=_instantiate(cfg.estimator))
     algo.shard = shard
     backend = cfg.get("sampler_backend", "collector")
     streams = TaskStreams(cfg.seed, shard.slots)
-    train_sampler = _FiniteSampler(train_env, policy, backend=backend, streams=streams)
+    train_sampler = trajectories = _FiniteSampler(train_env, policy, backend=backend, streams=streams)
     eval_sampler = _FiniteSampler(eval_env, policy, backend=backend)
     train_sampler.hint = eval_sampler.hint = _step_hint(cfg)
     if cfg.get("exact", False):
@@ -304,6 +311,7 @@ def build(cfg: DictConfig) -> RunComponents:
         task_rng=torch.Generator().manual_seed(cfg.seed),
         shard=shard,
         train_streams=streams,
+        train_trajectories=trajectories,
     )
 
 
@@ -348,6 +356,7 @@ class _Run:
         self.ckpt_path = out / "checkpoints" / "last.pt"
         self.config_history: list[dict] = []
         self.skipped: list[int] = []
+        self.transitions = 0                           # sampled by the algorithm's steps, all processes together
         self.saved_iteration: int | None = None       # the iteration that checkpoints/last.pt holds
         self.wall_before = 0.0                         # wall time of the earlier segments
         self.segment_start: float | None = None        # when this segment's iterations began
@@ -375,6 +384,7 @@ class _Run:
             "config_history": list(self.config_history),
             "skipped_iterations": list(self.skipped),
             "wall_time_s": self.wall_time(),
+            "train_transitions": self.transitions,
         }
 
     def _check_fits(self, state: dict, changes: dict) -> None:
@@ -419,6 +429,7 @@ class _Run:
                                     [{"segment": 0, "iteration": 0, "config": dict(state["config"])}])
         self.skipped = list(state.get("skipped_iterations", []))
         self.wall_before = float(state.get("wall_time_s", 0.0))
+        self.transitions = int(state.get("train_transitions", 0))
         self.saved_iteration = self.iteration
         if self.writer and any(k != "iterations" for k in changes):
             log.warning("resuming %s at iteration %d with a changed config (%s); the run continues with the new "
@@ -517,6 +528,8 @@ def _summary(run: _Run, wall_time: float) -> dict:
         "algo": run.algo.name,
         "iterations": run.iteration,
         "wall_time_s": round(wall_time, 3),
+        "train_transitions": run.transitions,
+        "train_transitions_per_s": round(run.transitions / wall_time, 1) if wall_time > 0 else None,
         "seed": int(run.cfg.seed),
         "evaluator": ev.name,
         "repeats": last["repeats"],
@@ -529,6 +542,33 @@ def _summary(run: _Run, wall_time: float) -> dict:
     if run.skipped:
         summary["skipped_iterations"] = list(run.skipped)      # on_nonfinite=skip dropped these
     return summary
+
+
+def apply_transition_budget(cfg: DictConfig) -> DictConfig:
+    """``cfg`` itself when ``cfg.transitions`` is null; else a copy whose ``iterations`` the budget sets (and whose
+    ``transitions`` is null, so that it is a plain run of that many iterations: the one checkpointed and resumed).
+
+    iterations = transitions // (n · B · D · H), with n the batches of D trajectories of B tasks that one
+    meta-iteration of the configured algorithm samples (``batches_per_iteration(K)`` of its class: MEMRL K,
+    FO-MAML, MAML and MAML-TRPO K + 1, ...), so that every algorithm gets the same number of sampled training
+    transitions (the evaluations and the trainer's diagnostic batch are not counted).
+    :func:`~memrl_trl.validation.check_run_config` has made sure that exactly one of the two is set.
+    """
+    budget = cfg.get("transitions")
+    if budget is None:
+        return cfg
+    algo_cls = get_class(cfg.algo._target_)
+    per_iteration = (algo_cls.batches_per_iteration(int(cfg.inner.steps)) * int(cfg.algo.meta_batch_size)
+                     * int(cfg.env.num_trajectories) * int(cfg.env.horizon))
+    if budget < per_iteration:
+        raise ConfigError(f"transitions={budget} is less than one meta-iteration of {algo_cls.__name__} "
+                          f"({per_iteration} transitions); raise it or set iterations instead (transitions=null).")
+    cfg = copy.deepcopy(cfg)
+    with open_dict(cfg):
+        cfg.iterations, cfg.transitions = int(budget) // per_iteration, None
+    log.info("transitions=%d: %d iterations of %s at %d sampled transitions each", budget, cfg.iterations,
+             algo_cls.__name__, per_iteration)
+    return cfg
 
 
 def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
@@ -557,6 +597,7 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
     """
     export_submitit_environment()
     check_run_config(cfg)
+    cfg = apply_transition_budget(cfg)
     owns_group = init_from_environment(str(cfg.get("device", "cpu")))
     try:
         out = _output_dir(out_dir)
@@ -641,10 +682,15 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
                 tasks = p.tasks.sample(algo.meta_batch_size, generator=p.task_rng)   # the same on every process
                 p.train_sampler.set_tasks(shard.take(tasks))
                 p.train_streams.begin(t, PHASES["step"])
+                before = p.train_trajectories.transitions
                 step = algo.step(p.train_sampler)
+                # every process draws the same number of batches of its share: scaled to the whole meta-batch
+                sampled = (p.train_trajectories.transitions - before) // shard.size * shard.total
                 signals.check()
                 p.train_streams.begin(t, PHASES["post"])
-                batch = p.train_sampler.sample(step.adaptation.theta)
+                batch = step.post_batch
+                if batch is None:           # a diagnostic batch at θ̃, not counted in the training transitions
+                    batch = p.train_sampler.sample(step.adaptation.theta)
                 post = sampled_return(batch, cfg.gamma)
                 run.check_step(step, post)
                 signals.check()
@@ -664,6 +710,7 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
             else:
                 skips = 0
                 run.iteration = t
+                run.transitions += sampled
                 pre = step.adaptation.history["return"][0]
                 metrics = dict(step.metrics)          # means over the whole meta-batch, as the two below
                 metrics.update(shard.scalar_means({

@@ -84,10 +84,11 @@ def check_device(key: str, device) -> str:
 def check_run_config(cfg: DictConfig) -> None:
     """Refuse a run config with a value out of range, naming the key; returns None when the config is usable.
 
-    Checked: ``iterations``, ``eval_interval``, ``checkpoint_interval`` (integers >= 1), ``seed`` (an integer in
-    [0, 2^31 - 1]), ``gamma`` (in (0, 1]), ``num_threads`` (null or an integer >= 1), ``device`` and
-    ``env.device`` (cpu, cuda, cuda:<i>), ``resume``, ``progress``, ``exact`` (booleans), ``on_nonfinite``
-    (stop or skip), ``algo.meta_batch_size`` (an integer >= 1), ``inner.steps`` (an integer >= 1),
+    Checked: exactly one of ``iterations`` and ``transitions`` set (an integer >= 1; ``transitions`` needs an env
+    with ``num_trajectories`` and ``horizon``), ``eval_interval``, ``checkpoint_interval`` (integers >= 1),
+    ``seed`` (an integer in [0, 2^31 - 1]), ``gamma`` (in (0, 1]), ``num_threads`` (null or an integer >= 1),
+    ``device`` and ``env.device`` (cpu, cuda, cuda:<i>), ``resume``, ``progress``, ``exact`` (booleans),
+    ``on_nonfinite`` (stop or skip), ``algo.meta_batch_size`` (an integer >= 1), ``inner.steps`` (an integer >= 1),
     ``inner.beta`` (finite, > 0), ``inner.nu`` (finite, >= 0), and every number under ``algo`` and ``inner``
     (finite). Launched as several processes (``torchrun``, ``WORLD_SIZE`` > 1): at least one task per process
     (``algo.meta_batch_size`` >= the number of processes) and ``on_nonfinite=stop``.
@@ -97,9 +98,26 @@ def check_run_config(cfg: DictConfig) -> None:
         ImportError: the configured logger's package is not installed (the message names the extra).
     """
     check_logger(cfg)   # a logger whose package is missing: refused before anything is written
-    for key in ("iterations", "eval_interval", "checkpoint_interval"):
+    for key in ("eval_interval", "checkpoint_interval"):
         _integer(key, cfg.get(key), 1)
     _integer("seed", cfg.get("seed"), 0, MAX_SEED)
+    iterations, transitions = cfg.get("iterations"), cfg.get("transitions")
+    if (iterations is None) == (transitions is None):
+        # a preset with a budget (experiment=point_nav) sets iterations: null; a bare iterations=N on top of it
+        # would otherwise be overridden by the budget without a word
+        raise ConfigError(
+            "a run is either a number of meta-iterations or a budget of sampled training transitions: set exactly "
+            f"one of iterations and transitions (got iterations={iterations!r}, transitions={transitions!r}). "
+            "For a fixed number of iterations on a preset with a budget, add transitions=null; for a budget, add "
+            "iterations=null.")
+    if iterations is not None:
+        _integer("iterations", iterations, 1)
+    else:
+        _integer("transitions (the budget of sampled training transitions)", transitions, 1)
+        env = cfg.get("env")
+        if not (isinstance(env, DictConfig) and "num_trajectories" in env and "horizon" in env):
+            raise ConfigError("transitions sets the iterations from env.num_trajectories (D) and env.horizon (H); "
+                              "this env config has no such keys. Set iterations instead (transitions=null).")
     gamma = _real("gamma", cfg.get("gamma"))
     if not 0.0 < gamma <= 1.0:
         raise ConfigError(f"gamma must be in (0, 1]; got {gamma!r}.")

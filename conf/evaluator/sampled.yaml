@@ -5,3 +5,4 @@ _partial_: true
 repeats: 3             # R independent adaptation draws per task; the CIs are over their means
 episodes: null         # fresh episodes per task and scored point; null: the env's num_trajectories D
 curve: true            # score every inner iterate θ^k (return against k); false: only w and θ̃
+adapted_step: null     # null: "adapted" is θ̃ after the algorithm's K steps; k: after its first k steps (peers: 1)

@@ -9,6 +9,7 @@ obs_scale: ???         # the observation spec's largest |bound| (1 for an unboun
 hidden: 64             # 64 x 64 as in pytorch-maml-rl's 2-D navigation
 depth: 2
 activation: tanh
+init: default          # default: torch's nn.Linear init; xavier: xavier-uniform weights, zero biases (pytorch-maml-rl)
 init_std: 1.0          # initial standard deviation (pytorch-maml-rl: 1.0)
 distribution: normal   # normal: a ~ N(μ, σ²), clipped by the env (log-probs of the unclipped sample);
                        # tanh_normal: squashed into [action_low, action_high] (sampled entropy estimate)

@@ -24,10 +24,12 @@ from torchrl.modules import ProbabilisticActor
 from memrl_trl.modules.functional import make_actor
 from memrl_trl.modules.policy import PolicyNetwork, _seeded
 
-__all__ = ["GAUSSIAN_DISTRIBUTIONS", "GaussianPolicyNetwork", "make_gaussian_policy"]
+__all__ = ["GAUSSIAN_DISTRIBUTIONS", "INITS", "GaussianPolicyNetwork", "make_gaussian_policy"]
 
 #: the action distributions of :func:`make_gaussian_policy`
 GAUSSIAN_DISTRIBUTIONS = ("normal", "tanh_normal")
+#: initialisations of the mean MLP: torch's ``nn.Linear`` default, or pytorch-maml-rl's ``NormalMLPPolicy`` init
+INITS = ("default", "xavier")
 
 
 class GaussianPolicyNetwork(nn.Module):
@@ -47,14 +49,19 @@ class GaussianPolicyNetwork(nn.Module):
         init_std: initial σ in every action dim (log σ starts at ``log(init_std)``).
         min_std: σ is floored here (log σ clamped at ``log(min_std)``, as pytorch-maml-rl does) so that the
             log-density stays finite when the inner steps shrink σ; 0 disables the floor.
+        init: ``"default"`` (torch's ``nn.Linear`` init, uniform in ±1/√fan_in for weights and biases) or
+            ``"xavier"`` (pytorch-maml-rl's ``NormalMLPPolicy``: xavier-uniform weights, zero biases). On 2-D
+            navigation the xavier init starts the mean at 0 for every state and adapts measurably better.
     """
 
     #: applies task-stacked parameters itself (``make_actor`` does not wrap it in ``TaskVmap``)
     task_batched = True
 
     def __init__(self, obs_dim: int, action_dim: int, obs_scale: float = 1.0, hidden: int = 64, depth: int = 2,
-                 activation: str = "tanh", init_std: float = 1.0, min_std: float = 1e-6):
+                 activation: str = "tanh", init_std: float = 1.0, min_std: float = 1e-6, init: str = "default"):
         super().__init__()
+        if init not in INITS:
+            raise ValueError(f"policy.init must be one of {list(INITS)}; got {init!r}.")
         if obs_dim < 1 or action_dim < 1 or obs_dim != int(obs_dim) or action_dim != int(action_dim):
             raise ValueError(f"policy.obs_dim and policy.action_dim must be integers >= 1; got obs_dim={obs_dim}, "
                              f"action_dim={action_dim}.")
@@ -67,6 +74,10 @@ class GaussianPolicyNetwork(nn.Module):
         self.obs_dim, self.action_dim = int(obs_dim), int(action_dim)
         self.mean = PolicyNetwork(num_actions=self.action_dim, obs_scale=obs_scale, hidden=hidden, depth=depth,
                                   activation=activation, obs_dim=self.obs_dim)
+        if init == "xavier":
+            for linear in self.mean._linears:
+                nn.init.xavier_uniform_(linear.weight)
+                nn.init.zeros_(linear.bias)
         self.log_std = nn.Parameter(torch.full((self.action_dim,), math.log(init_std)))
         self.min_log_std = math.log(min_std) if min_std > 0 else None
 
@@ -114,7 +125,8 @@ def make_gaussian_policy(obs_dim: int = 2, action_dim: int = 2,
                          action_high: float | Sequence[float] | None = None,
                          obs_scale: float = 1.0, hidden: int = 64, depth: int = 2, activation: str = "tanh",
                          init_std: float = 1.0, distribution: str = "normal", seed: int | None = None,
-                         device: str | torch.device | None = None, min_std: float = 1e-6) -> ProbabilisticActor:
+                         device: str | torch.device | None = None, min_std: float = 1e-6,
+                         init: str = "default") -> ProbabilisticActor:
     """The Gaussian MLP policy (:class:`GaussianPolicyNetwork`) as a ``ProbabilisticActor``.
 
     The defaults are pytorch-maml-rl's 2-D navigation policy (Finn et al. 2017, Section 5.3): 64×64 tanh
@@ -122,7 +134,7 @@ def make_gaussian_policy(obs_dim: int = 2, action_dim: int = 2,
     ``"action"``.
 
     Args:
-        obs_dim, action_dim, obs_scale, hidden, depth, activation, init_std, min_std: see
+        obs_dim, action_dim, obs_scale, hidden, depth, activation, init_std, min_std, init: see
             :class:`GaussianPolicyNetwork`.
         action_low, action_high: the action bounds, floats or one value per action dim. Required by
             ``"tanh_normal"``; ``"normal"`` does not use them.
@@ -155,6 +167,6 @@ def make_gaussian_policy(obs_dim: int = 2, action_dim: int = 2,
             if n not in (1, action_dim):
                 raise ValueError(f"{name} must be a float or have action_dim={action_dim} values; got {bound}.")
     net = _seeded(seed, lambda: GaussianPolicyNetwork(obs_dim, action_dim, obs_scale, hidden, depth, activation,
-                                                      init_std, min_std))
+                                                      init_std, min_std, init))
     return make_actor(net, distribution=distribution, action_low=action_low, action_high=action_high,
                       device=device)
