@@ -60,7 +60,7 @@ if str(ROOT) not in sys.path:
 SETTINGS = {
     "grid": ["experiment=paper", "tasks=uniform", "tasks.num_eval_tasks=3", "algo.meta_batch_size=64",
              "env.num_trajectories=100", "sampler_backend=direct"],
-    "cheetah_vel": ["experiment=cheetah_vel", "tasks.num_eval_tasks=2", "evaluator.repeats=1",
+    "cheetah_vel": ["experiment=cheetah_vel", "transitions=null", "tasks.num_eval_tasks=2", "evaluator.repeats=1",
                     "evaluator.episodes=2"],
 }
 QUICK = {"grid": ["experiment=paper", "tasks=uniform", "tasks.num_eval_tasks=3", "algo.meta_batch_size=4",

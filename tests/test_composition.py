@@ -67,9 +67,10 @@ def test_an_explicit_policy_and_algo_choice_take_their_options_values():
 
 def test_a_preset_changes_only_what_it_names():
     """Every key where experiment=tuned differs from experiment=none is one the preset or its options name."""
-    named = {("iterations",), ("sampler_backend",), ("env", "num_trajectories")}
+    named = {("iterations",), ("eval_interval",), ("sampler_backend",), ("env", "num_trajectories"), ("env", "start")}
     # the options it picks, with the options they extend (inner/tuned.yaml extends adam.yaml)
-    for group, name in (("inner", "tuned"), ("inner", "adam"), ("policy", "mlp_wide"), ("algo", "memrl_tuned")):
+    for group, name in (("inner", "tuned"), ("inner", "adam"), ("policy", "mlp_wide"), ("algo", "memrl_tuned"),
+                        ("estimator", "tuned")):
         named |= {(group, k) for k in option(group, name)}
     base, tuned = raw("experiment=none"), raw("experiment=tuned")
 
@@ -88,7 +89,7 @@ def test_a_preset_changes_only_what_it_names():
 
 
 def test_a_family_preset_keeps_its_per_algorithm_inner_only_for_its_own_inner_option():
-    assert raw("experiment=point_nav", "algo=memrl").inner.steps == 3        # per_algo_inner/point_nav/peers/memrl
+    assert raw("experiment=point_nav", "algo=memrl").inner.steps == 2        # per_algo_inner/point_nav/peers/memrl
     assert raw("experiment=point_nav", "algo=maml").inner.steps == 1         # inner/peers.yaml
     adam = raw("experiment=point_nav", "algo=memrl", "inner=adam").inner
     assert (adam.steps, adam.beta) == (option("inner", "adam")["steps"], option("inner", "adam")["beta"])

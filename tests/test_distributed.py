@@ -106,13 +106,15 @@ def test_two_processes_end_with_the_w_of_one_process_on_the_command_line_and_res
 #: tiny runs of the other families (those of tests/meta/test_every_family.py): random resets from the streams (the
 #: MuJoCo seeds), early ends and partial resets (point navigation's goal radius, Ant's healthy termination)
 FAMILIES = {
-    "point_nav": ["experiment=point_nav", "algo.meta_batch_size=3", "env.num_trajectories=4", "env.horizon=8",
+    "point_nav": ["experiment=point_nav", "transitions=null",
+                  "algo.meta_batch_size=3", "env.num_trajectories=4", "env.horizon=8",
                   "tasks.num_eval_tasks=3", "policy.hidden=8", "evaluator.episodes=4", "inner.steps=2"],
-    "cheetah_vel": ["experiment=cheetah_vel", "algo.meta_batch_size=3", "env.num_trajectories=2", "env.horizon=8",
+    "cheetah_vel": ["experiment=cheetah_vel", "transitions=null",
+                    "algo.meta_batch_size=3", "env.num_trajectories=2", "env.horizon=8",
                     "tasks.num_eval_tasks=2", "policy.hidden=8", "evaluator.episodes=2", "inner.steps=2"],
     "ant_dir": ["env=ant_dir", "tasks=direction", "policy=gaussian_mlp", "evaluator=sampled",
                 "sampler_backend=collector", "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
-                "policy.hidden=8", "+env.healthy_z_range=[0.2,0.75]", "algo.normalize_advantages=true",
+                "policy.hidden=8", "+env.healthy_z_range=[0.2,0.75]", "estimator.normalize_advantages=true",
                 "evaluator.episodes=2", "inner.steps=2"],
 }
 

@@ -45,7 +45,7 @@ def test_train_py_writes_the_run_contract(tmp_path):
 
 
 @pytest.mark.parametrize("command", [
-    ["experiment=point_nav"],
+    ["experiment=point_nav", "transitions=null"],
     ["--config-dir", "examples/conf", "experiment=none", "env=velocity", "tasks=velocity", "policy=plain_gaussian",
      "evaluator=sampled"],
 ], ids=["point_nav", "user_env_and_plain_module_actor"])
@@ -91,7 +91,8 @@ def test_same_seed_same_run_and_other_seed_differs(tmp_path):
 
 
 #: a tiny 2-D navigation run: Gaussian MLP, the preset's Adam meta-optimizer, the sampled evaluator, direct sampler
-POINT_TINY = ["experiment=point_nav", "algo.meta_batch_size=3", "env.num_trajectories=4", "env.horizon=8",
+POINT_TINY = ["experiment=point_nav", "transitions=null",
+              "algo.meta_batch_size=3", "env.num_trajectories=4", "env.horizon=8",
               "tasks.num_eval_tasks=3", "policy.hidden=8", "evaluator.episodes=4", "progress=false", "eval_interval=2",
               "iterations=5", "checkpoint_interval=2", "inner.steps=2"]
 
@@ -105,7 +106,7 @@ RESUME_FAMILIES = {
     "grid": [*TINY, "iterations=5", "checkpoint_interval=2", "inner=adam", "inner.steps=2",
              "+algo.meta_optimizer._target_=torch.optim.Adam", "+algo.meta_optimizer._partial_=true"],
     "point_nav": POINT_TINY,
-    "cheetah_vel": ["experiment=cheetah_vel", "tasks.num_eval_tasks=2", *MUJOCO_TINY],
+    "cheetah_vel": ["experiment=cheetah_vel", "transitions=null", "tasks.num_eval_tasks=2", *MUJOCO_TINY],
     "ant_dir": ["env=ant_dir", "tasks=direction", "policy=gaussian_mlp", "evaluator=sampled",
                 "sampler_backend=collector", "+env.healthy_z_range=[0.2,0.75]",
                 "+algo.meta_optimizer._target_=torch.optim.Adam", "+algo.meta_optimizer._partial_=true", *MUJOCO_TINY],
@@ -160,7 +161,7 @@ def test_bad_input_fails_before_anything_runs(tmp_path, override, match):
 def test_memrl_learns_a_single_task(tmp_path):
     """Learning sanity: on one goal, MEMRL's adapted policy climbs from ~2% of J* to about half of it or more."""
     cfg = compose_cfg(["tasks.goal=[[3,3]]", "algo.meta_batch_size=1", "iterations=60", "eval_interval=20",
-                       "progress=false", "inner=adam", "inner.beta=0.05", "algo.baseline=leave_one_out"])
+                       "progress=false", "inner=adam", "inner.beta=0.05", "estimator.baseline=leave_one_out"])
     summary = trainer.train(cfg, tmp_path)
     assert summary["initial"]["normalized_meta_return_mean"] < 0.1
     # mean over the evaluator's 3 adaptation draws (0.63, 0.23 and 0.82 here: one draw alone misleads)

@@ -1,32 +1,37 @@
 # @package _global_
-# MAML's 2-D navigation benchmark (Finn et al. 2017, Section 5.3) at the peers' configuration (pytorch-maml-rl's
-# configs/maml/2d-navigation.yaml): 20 tasks x 20 trajectories x H = 100 per batch, goals ~ U[-0.5, 0.5]², a
-# 64 x 64 tanh Gaussian MLP with a learned log-std (initial std 1), γ = 0.99, the linear feature baseline and
-# normalised advantages, one inner step of size 0.1 for the MAML-style methods. Values that belong to one
-# algorithm (MEMRL's λ, K, β; each method's meta step) are in per_algo/point_nav/<algo>.yaml, so that
-# `python train.py experiment=point_nav algo=maml` runs MAML with its own values. Results and how the setting
-# differs from pytorch-maml-rl's: docs/results/point_nav.md (python experiments/point_nav.py).
+# MAML's 2-D navigation benchmark (Finn et al. 2017, Section 5.3) under the peers' protocol (pytorch-maml-rl's
+# configs/maml/2d-navigation.yaml and test.py): 20 tasks x 20 episodes x H = 100 per batch, goals ~ U[-0.5, 0.5]²,
+# episodes that end at the goal (|dx|, |dy| < 0.01), a 64 x 64 tanh Gaussian MLP with xavier weights, zero biases and
+# initial std 1, their estimator (estimator=peers), one inner step of 0.1 for the MAML-style methods, and 6.8M sampled
+# training transitions for every method (pytorch-maml-rl's MAML-TRPO reaches its -15.8 after 85 meta-batches of
+# 2 x 40k transitions). The headline is the undiscounted return on 100 held-out goals after ONE adaptation step on
+# 20 episodes (evaluator.adapted_step=1), whatever the method's own K (the curve has every k).
+#   python train.py experiment=point_nav                   # MEMRL (K = 2, β = 0.2, λ = 1, Adam 0.003)
+#   python train.py experiment=point_nav algo=maml_trpo    # the peers' MAML-TRPO
+# Values that belong to one algorithm are in per_algo/point_nav/<algo>.yaml (MEMRL's from the sweep of
+# experiments/point_nav_sweep.py, scored on training goals only). Results: docs/results/point_nav.md.
 defaults:
   - override /env: point_navigation
   - override /tasks: point_navigation
   - override /policy: gaussian_mlp
   - override /evaluator: sampled
+  - override /estimator: peers
   - override /inner: peers     # K = 1 plain step of 0.1 (MEMRL and Reptile: per_algo_inner/)
 
 gamma: 0.99
-iterations: 500            # MEMRL's meta-iterations (3 batches each: 60M sampled transitions, about 3 minutes
-                           # here); experiments/point_nav.py gives every method the same number of transitions
-eval_interval: 100
+iterations: null           # set by the budget (a fixed count: iterations=N transitions=null)
+transitions: 6800000       # the peers' budget: iterations = 6.8M / (batches per iteration x 20 x 20 x 100)
+eval_interval: 20
 sampler_backend: direct    # the Collector's batches (bit-identical, tested), without its per-step cost
+env:
+  goal_tolerance: 0.01     # pytorch-maml-rl's end of an episode at the goal
+policy:
+  init: xavier             # pytorch-maml-rl's NormalMLPPolicy init
 tasks:
-  num_eval_tasks: 40       # held-out goals, drawn once from tasks.split_seed
+  num_eval_tasks: 100      # held-out goals, drawn once from tasks.split_seed
 evaluator:
-  repeats: 3               # adaptation draws per held-out goal
-  episodes: 20             # fresh episodes per goal and inner step k
+  repeats: 1               # one adaptation draw per held-out goal, as the peers' test.py
+  episodes: 20             # 20 fresh episodes per goal and inner step k
+  adapted_step: 1          # the headline: after one step on 20 episodes
 algo:
   meta_batch_size: 20      # 20 tasks per meta-batch (pytorch-maml-rl: 20)
-  baseline: linear         # pytorch-maml-rl's LinearFeatureBaseline (fitted leave-one-trajectory-out here)
-  normalize_advantages: true   # pytorch-maml-rl's normalised loss: the inner step 0.1 means what it means there
-  meta_optimizer:          # Adam on each method's meta-direction (pytorch-maml-rl: TRPO with max KL 0.01)
-    _target_: torch.optim.Adam
-    _partial_: true

@@ -20,22 +20,24 @@ SMALL = ["iterations=2", "eval_interval=2", "checkpoint_interval=1", "progress=f
          "evaluator.repeats=2", "inner.steps=2"]
 FAMILIES = {
     "grid": ["env.num_trajectories=3", "env.horizon=6", "policy.hidden=8"],
-    "point_nav": ["experiment=point_nav", "algo.meta_batch_size=3", "env.num_trajectories=4", "env.horizon=8",
+    "point_nav": ["experiment=point_nav", "transitions=null",
+                  "algo.meta_batch_size=3", "env.num_trajectories=4", "env.horizon=8",
                   "tasks.num_eval_tasks=3", "policy.hidden=8", "evaluator.episodes=4", "inner.steps=2"],
-    "cheetah_vel": ["experiment=cheetah_vel", "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
+    "cheetah_vel": ["experiment=cheetah_vel", "transitions=null",
+                    "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
                     "tasks.num_eval_tasks=2", "policy.hidden=8", "evaluator.episodes=2"],
     "cheetah_dir": ["experiment=cheetah_dir", "env.num_trajectories=2", "env.horizon=8", "policy.hidden=8",
                     "evaluator.episodes=2"],
     # Ant's healthy range made narrow, so that episodes end early (the estimator masks the steps after)
     "ant_dir": ["env=ant_dir", "tasks=direction", "policy=gaussian_mlp", "evaluator=sampled",
                 "sampler_backend=collector", "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
-                "policy.hidden=8", "+env.healthy_z_range=[0.2,0.75]", "algo.normalize_advantages=true"],
+                "policy.hidden=8", "+env.healthy_z_range=[0.2,0.75]", "estimator.normalize_advantages=true"],
     # Meta-World's rewards (up to 10 a step) need unit-free steps, as experiment=ml1_reach sets: without them MAML's
     # default step sizes diverge for most seeds (they did before the task streams too, for seeds 1-3)
     "metaworld_ml1": ["env=metaworld_ml1", "tasks=metaworld_ml1", "policy=gaussian_mlp", "evaluator=sampled",
                       "sampler_backend=collector", "algo.meta_batch_size=2", "env.num_trajectories=2", "env.horizon=8",
                       "tasks.num_eval_tasks=2", "policy.hidden=8", "evaluator.episodes=2",
-                      "algo.normalize_advantages=true"],
+                      "estimator.normalize_advantages=true"],
     "user_env": [f"hydra.searchpath=[file://{ROOT / 'examples' / 'conf'}]", "env=velocity", "tasks=velocity",
                  "policy=plain_gaussian", "evaluator=sampled", "algo.meta_batch_size=3", "env.num_trajectories=4",
                  "env.horizon=10", "tasks.num_eval_tasks=2"],

@@ -2,3 +2,6 @@
 algo:
   lam: 1.0       # λ: with β = 0.1 the proximal pull is a tenth of the distance to w per inner step
   alpha: 0.003   # Adam's learning rate on the envelope gradient mean_i λ(θ̃_i - w)
+  meta_optimizer:          # Adam on the meta-direction (MAML-TRPO: the trust-region step)
+    _target_: torch.optim.Adam
+    _partial_: true
