@@ -56,7 +56,8 @@ def test_experiment_paper_is_the_papers_literal_values():
     assert (cfg.algo.lam, cfg.algo.alpha, cfg.inner.beta, cfg.gamma) == (2.0, 0.1, 0.02, 0.99)
     assert (cfg.algo.meta_batch_size, cfg.env.num_trajectories, cfg.inner.steps) == (2, 10, 8)
     assert len(cfg.tasks.goal) == 3 and cfg.iterations >= 120 and cfg.env.size == 5
-    assert cfg.inner.optimizer is None and cfg.algo.baseline == "none"
+    assert cfg.inner.optimizer is None and cfg.estimator.baseline == "none"
+    assert cfg.env.start == "uniform"            # "from some random point" (Section IV)
 
 
 def test_command_line_overrides_win_over_the_preset():

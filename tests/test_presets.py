@@ -23,14 +23,14 @@ def test_tuned_preset_composes_builds_and_keeps_the_papers_algorithm():
     cfg = compose_cfg(["experiment=tuned"])
     # the same algorithm: MEMRL with the paper's λ and B, step 8's aggregation (a meta-optimizer on λ(θ̃ - w))
     assert cfg.algo._target_ == "memrl_trl.meta.MEMRL"
-    assert cfg.algo.lam == 2.0 and cfg.algo.meta_batch_size == 2 and cfg.iterations == 120
+    assert cfg.algo.lam == 2.0 and cfg.algo.meta_batch_size == 2 and cfg.iterations == 200
     assert list(cfg.tasks.goal) == [[4, 4], [-4, 3], [2, -4]]
     # the choices inside the paper's freedom
     assert cfg.inner.optimizer._target_ == "torch.optim.Adam"
     assert (cfg.inner.steps, cfg.inner.beta) == (24, 0.005)
-    assert cfg.algo.baseline == "leave_one_out" and cfg.algo.entropy_coeff == 0.1
+    assert cfg.estimator.baseline == "leave_one_out" and cfg.estimator.entropy_coeff == 0.1
     assert cfg.algo.meta_optimizer._target_ == "torch.optim.Adam" and cfg.algo.alpha == 0.003
-    assert cfg.env.num_trajectories == 20 and cfg.policy.hidden == 256
+    assert cfg.env.num_trajectories == 40 and cfg.policy.hidden == 256 and cfg.env.start == "uniform"
     parts = build(cfg)
     try:
         algo = parts.algo
@@ -41,7 +41,7 @@ def test_tuned_preset_composes_builds_and_keeps_the_papers_algorithm():
 
 def test_paper_preset_has_no_entropy_bonus_and_the_literal_values():
     cfg = compose_cfg(["experiment=paper"])
-    assert cfg.algo.entropy_coeff == 0.0 and cfg.algo.meta_optimizer is None and cfg.algo.baseline == "none"
+    assert cfg.estimator.entropy_coeff == 0.0 and cfg.algo.meta_optimizer is None and cfg.estimator.baseline == "none"
     assert (cfg.inner.steps, cfg.inner.beta, cfg.inner.optimizer) == (8, 0.02, None)
     assert (cfg.algo.lam, cfg.algo.alpha, cfg.env.num_trajectories) == (2.0, 0.1, 10)
 
@@ -50,21 +50,21 @@ def test_tuned_sweep_is_a_hydra_sweep_over_the_tuned_preset():
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose(config_name="config", overrides=["experiment=tuned_sweep"], return_hydra_config=True)
     params = cfg.hydra.sweeper.params
-    assert set(params) == {"algo.entropy_coeff", "policy.hidden", "inner.steps", "seed"}
-    assert "0.1" in params["algo.entropy_coeff"].split(",") and "256" in params["policy.hidden"].split(",")
-    assert cfg.algo.entropy_coeff == 0.1 and cfg.inner.beta == 0.005      # the rest is the tuned preset
+    assert set(params) == {"estimator.entropy_coeff", "policy.hidden", "inner.steps", "seed"}
+    assert "0.1" in params["estimator.entropy_coeff"].split(",") and "256" in params["policy.hidden"].split(",")
+    assert cfg.estimator.entropy_coeff == 0.1 and cfg.inner.beta == 0.005      # the rest is the tuned preset
 
 
 @pytest.mark.slow
 def test_sweep_runs_under_train_py_and_the_report_tabulates_it(tmp_path):
     sweep = tmp_path / "sweep"
     subprocess.run([sys.executable, "train.py", "-m", *TINY, "experiment=tuned_sweep", "iterations=1",
-                    "algo.entropy_coeff=0,0.1", "policy.hidden=8", "inner.steps=2", "seed=0",
+                    "estimator.entropy_coeff=0,0.1", "policy.hidden=8", "inner.steps=2", "seed=0",
                     f"hydra.sweep.dir={sweep}"], cwd=ROOT, check=True, capture_output=True, timeout=300)
     assert len(list(sweep.glob("*/summary.json"))) == 2
     run_script(tmp_path, "experiments/sweep_report.py", str(sweep), "--name", "s", timeout=120)
     rows = json.loads((tmp_path / "res" / "s.json").read_text())["rows"]
-    assert sorted(r["config"][0] for r in rows) == ["algo.entropy_coeff=0", "algo.entropy_coeff=0.1"]
+    assert sorted(r["config"][0] for r in rows) == ["estimator.entropy_coeff=0", "estimator.entropy_coeff=0.1"]
 
 
 @pytest.mark.slow

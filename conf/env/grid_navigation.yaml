@@ -4,8 +4,10 @@ _target_: memrl_trl.envs.GridNavigationEnv
 _partial_: true
 num_trajectories: 10   # D: trajectories per task and inner step (paper: 10)
 size: 5                # cells {-5..5}² (paper: 11×11)
-horizon: 20            # H, open in the paper: the farthest goal is 8 moves from the start, so 20 steps
-                       # leave time to reach it and collect reward there; also the size used in benchmarks
-start: [0, 0]          # open in the paper: a fixed start at the centre, so that the greedy path of each
-                       # adapted policy is one line, as drawn in the paper's Figure 1; or "uniform"
+horizon: 20            # H, open in the paper: a goal is at most 8 moves from the centre and 18 from a corner,
+                       # so 20 steps reach it from every start; also the size used in benchmarks
+start: uniform         # the paper's text: each episode starts "from some random point" (Section IV), here a cell
+                       # drawn uniformly per episode (the exact J averages over the 121 starts). Its Figure 1
+                       # draws one start triangle, which reads as one such draw; [0, 0] (a fixed start at the
+                       # centre) gives that picture, one greedy path per adapted policy
 device: ${device}      # the run's top-level device
