@@ -150,7 +150,12 @@ class _Evaluator:
     per_task_keys: tuple[str, ...] = ()
     per_task_logs: tuple[str, ...] = ()
 
-    def __init__(self, env, policy, gamma: float, repeats: int = 3, seed: int = 0, curve: bool = True):
+    def __init__(self, env, policy, gamma: float, repeats: int = 3, seed: int = 0, curve: bool = True,
+                 adapted_step: int | None = None):
+        if adapted_step is not None and (int(adapted_step) != adapted_step or adapted_step < 1):
+            raise ValueError(f"evaluator.adapted_step must be null (the algorithm's K) or an integer >= 1; got "
+                             f"{adapted_step!r}.")
+        self.adapted_step = None if adapted_step is None else int(adapted_step)
         if int(repeats) != repeats or repeats < 1:
             raise ValueError(f"evaluator.repeats (adaptation draws per evaluation) must be an integer >= 1; "
                              f"got {repeats!r}.")
@@ -158,6 +163,10 @@ class _Evaluator:
             raise ValueError(f"gamma must be in (0, 1]; got {gamma!r}.")
         self.env, self.policy, self.gamma = env, policy, float(gamma)
         self.repeats, self.seed, self.curve = int(repeats), int(seed), bool(curve)
+
+    def _adapted_k(self, K: int) -> int:
+        """The inner step whose iterate the ``adapted`` scores are of: K, or ``adapted_step`` when it is smaller."""
+        return K if self.adapted_step is None else min(self.adapted_step, K)
 
     def __call__(self, algo, sampler, tasks: TensorDictBase, iteration: int = 0, steps: int | None = None,
                  repeats: int | None = None) -> dict:
@@ -205,6 +214,7 @@ class ExactEvaluator(_Evaluator):
         curve: also score every inner iterate θ^k (cheap here: one DP per k).
         episodes: fresh episodes of θ̃_i behind ``sampled_adapted_return`` (rounded up to whole batches of D);
             ``None``: one batch.
+        adapted_step: ``None``: θ̃_i is θ^K, the algorithm's own K; k ≥ 1: θ̃_i is θ^k (``min(k, K)``).
 
     Per task: ``optimal_return`` J*_i, ``meta_return`` J_i(w), ``adapted_return`` J_i(θ̃_i) (mean over draws),
     their ``normalized_*`` ratios, ``sampled_adapted_return`` (mean over D fresh trajectories of θ̃_i, over
@@ -219,8 +229,8 @@ class ExactEvaluator(_Evaluator):
                      "normalized_meta_return", "sampled_adapted_return", "inner_steps")
 
     def __init__(self, env, policy, gamma: float, repeats: int = 3, seed: int = 0, curve: bool = True,
-                 episodes: int | None = None):
-        super().__init__(env, policy, gamma, repeats, seed, curve)
+                 episodes: int | None = None, adapted_step: int | None = None):
+        super().__init__(env, policy, gamma, repeats, seed, curve, adapted_step)
         self.batches = _batches(env, episodes)
         model = getattr(env, "exact_model", None)
         if not callable(model):
@@ -243,12 +253,14 @@ class ExactEvaluator(_Evaluator):
         # The order of random draws is that of the evaluation before evaluators existed (the adaptation, then
         # one batch of θ̃), so draw 0 reproduces those numbers exactly.
         points, result = adaptation_iterates(algo, sampler, K)
+        k = self._adapted_k(K)
+        theta = result.theta if k == K else curve_points(points, K)[k]
         with torch.no_grad():
-            probs = self.tabular.policy_probs(self.policy, result.theta)
+            probs = self.tabular.policy_probs(self.policy, theta)
             out = {"adapted_return": self.tabular.expected_return(probs, tasks["goal"]),
-                   "sampled_adapted_return": torch.stack([sampled_return(sampler.sample(result.theta), self.gamma)
+                   "sampled_adapted_return": torch.stack([sampled_return(sampler.sample(theta), self.gamma)
                                                           for _ in range(self.batches)]).mean(0),
-                   "inner_steps": result.steps.float()}
+                   "inner_steps": result.steps.clamp_max(k).float()}
             if self.curve:
                 out["curve"] = torch.stack([self._returns(p, tasks) for p in curve_points(points, K)])
             if first:
@@ -327,11 +339,7 @@ class SampledEvaluator(_Evaluator):
 
     def __init__(self, env, policy, gamma: float, repeats: int = 3, episodes: int | None = None, seed: int = 0,
                  curve: bool = True, adapted_step: int | None = None):
-        super().__init__(env, policy, gamma, repeats, seed, curve)
-        if adapted_step is not None and (int(adapted_step) != adapted_step or adapted_step < 1):
-            raise ValueError(f"evaluator.adapted_step must be null (the algorithm's K) or an integer >= 1; got "
-                             f"{adapted_step!r}.")
-        self.adapted_step = None if adapted_step is None else int(adapted_step)
+        super().__init__(env, policy, gamma, repeats, seed, curve, adapted_step)
         self.batches = _batches(env, episodes)
         self.keep = int(getattr(env, "figure_trajectories", 0) or 0)
 
@@ -358,9 +366,6 @@ class SampledEvaluator(_Evaluator):
         if first and self.keep:
             out["trajectories"] = _positions(batch, self.keep)
         return out
-
-    def _adapted_k(self, K: int) -> int:
-        return K if self.adapted_step is None else min(self.adapted_step, K)
 
     def _combine(self, draws: list[dict], K: int) -> dict:
         ks = draws[0]["ks"]

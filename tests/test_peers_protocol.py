@@ -67,3 +67,16 @@ def test_xavier_init_is_pytorch_maml_rls():
     assert torch.count_nonzero(net.log_std) == 0                       # σ = 1
     with pytest.raises(ValueError, match="policy.init"):
         GaussianPolicyNetwork(obs_dim=2, action_dim=2, init="orthogonal")
+
+
+def test_the_exact_evaluator_scores_the_iterate_at_adapted_step(tmp_path):
+    """On the grid (exact J) with K = 3 and evaluator.adapted_step=2, the adapted return is the curve's k = 2."""
+    import json
+
+    from tests.helpers import TINY
+
+    trainer.train(compose_cfg([*TINY, "inner.steps=3", "iterations=1", "evaluator.adapted_step=2"]), tmp_path)
+    last = json.loads((tmp_path / "eval_history.json").read_text())[-1]
+    curve = last["curve"]["normalized_return"]
+    torch.testing.assert_close(torch.tensor(last["normalized_adapted_return"]), torch.tensor(curve[2]))
+    assert last["inner_steps"] == [2.0, 2.0, 2.0]

@@ -5,3 +5,4 @@ _partial_: true
 repeats: 3             # R independent adaptation draws per evaluation task, averaged (one draw misread a task by
                        # up to 0.07); draw 0 is the run's own stream, so training does not depend on R
 curve: true            # also score every inner iterate θ^k (figures/adaptation.png); one DP per k
+adapted_step: null     # null: θ̃ after the algorithm's K steps; k: after its first k steps
