@@ -41,6 +41,37 @@ def assert_same_run(a: Path, b: Path) -> None:
     assert metrics(a) == metrics(b)
 
 
+def assert_close_run(a: Path, b: Path, rtol: float = 1e-5, atol: float = 1e-6) -> None:
+    """Two run dirs hold the same run up to float rounding: the same iteration, w and evaluations within
+    ``rtol``/``atol``. For a split whose tasks' blocks sit at other memory offsets than in one process: BLAS kernels
+    may round differently on unaligned blocks (measured on an AMD EPYC: a [2, 2, 27] baddbmm gives task 1 one ulp
+    apart from the same task alone), so bit-identity holds only where the blocks' alignment matches."""
+    import json
+
+    import torch
+
+    from memrl_trl.checkpoint import load_checkpoint
+
+    sa, sb = (load_checkpoint(r / "checkpoints" / "last.pt") for r in (a, b))
+    assert sa["iteration"] == sb["iteration"]
+    for key, value in sa["algo"]["w"].items(True, True):
+        torch.testing.assert_close(value, sb["algo"]["w"][key], rtol=rtol, atol=atol, msg=str(key))
+    ha, hb = (json.loads((r / "eval_history.json").read_text()) for r in (a, b))
+    assert [h["iteration"] for h in ha] == [h["iteration"] for h in hb]
+    for x, y in zip(ha, hb):
+        for key, value in x["mean"].items():
+            torch.testing.assert_close(torch.tensor(value), torch.tensor(y["mean"][key]), rtol=1e-4, atol=1e-4)
+
+
+#: the summary's keys that measure wall time (they differ between two runs of the same config)
+WALL_TIME_KEYS = ("wall_time_s", "train_transitions_per_s")
+
+
+def without_wall_times(summary: dict) -> dict:
+    """A summary without the keys that measure wall time: what two runs of one config must share exactly."""
+    return {k: v for k, v in summary.items() if k not in WALL_TIME_KEYS}
+
+
 def compose_cfg(overrides=()):
     """The project's config for ``overrides`` on top of the paper's grid (unless they name another preset)."""
     return compose_config(PAPER, *overrides)

@@ -23,7 +23,7 @@ from memrl_trl.checkpoint import (
     pickle_globals,
     save_checkpoint,
 )
-from tests.helpers import ROOT, TINY, compose_cfg
+from tests.helpers import ROOT, TINY, compose_cfg, without_wall_times
 
 EXACT_TINY = [*TINY, "exact=true", "logger=none"]
 TENSOR_GLOBALS = {"collections.OrderedDict", "torch._utils._rebuild_tensor_v2", "torch.FloatStorage",
@@ -270,7 +270,7 @@ def test_a_converted_run_resumes_exactly_as_the_original(good_run, tmp_path):
     assert a["iterations"] == b["iterations"] == 4
     w_a, w_b = (load_checkpoint(_ckpt(tmp_path / d))["algo"]["w"] for d in ("original", "converted"))
     assert (w_a == w_b).all()
-    assert {k: v for k, v in a.items() if k != "wall_time_s"} == {k: v for k, v in b.items() if k != "wall_time_s"}
+    assert without_wall_times(a) == without_wall_times(b)
 
 
 def _calls(text, needle):

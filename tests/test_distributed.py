@@ -17,7 +17,7 @@ from memrl_trl.checkpoint import load_checkpoint
 from memrl_trl.distributed import TaskShard, split
 from memrl_trl.trainer import train
 from memrl_trl.validation import ConfigError, check_run_config
-from tests.helpers import PAPER, ROOT, TINY, assert_same_run, compose_cfg
+from tests.helpers import PAPER, ROOT, TINY, assert_close_run, assert_same_run, compose_cfg
 
 TORCHRUN = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2"]
 
@@ -134,7 +134,11 @@ def test_every_algorithm_and_family_ends_with_the_w_of_one_process_when_split(tm
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     for name, overrides in cases.items():
         train(compose_cfg(overrides), tmp_path / "one" / name)
-        assert_same_run(tmp_path / "one" / name, tmp_path / "two" / name)
+        # Ant's 27-dim observations put task 1's block of the [2, 2, 27] batch at an unaligned offset in one
+        # process and at an aligned one alone in rank 1, and the BLAS rounds those differently on some CPUs
+        # (AMD EPYC: one ulp); every other case is bit-identical
+        same = assert_close_run if name == "ant_dir" else assert_same_run
+        same(tmp_path / "one" / name, tmp_path / "two" / name)
 
 
 def _worker_pids(agent: subprocess.Popen) -> dict[int, int]:

@@ -64,7 +64,8 @@ def test_sweep_runs_under_train_py_and_the_report_tabulates_it(tmp_path):
     assert len(list(sweep.glob("*/summary.json"))) == 2
     run_script(tmp_path, "experiments/sweep_report.py", str(sweep), "--name", "s", timeout=120)
     rows = json.loads((tmp_path / "res" / "s.json").read_text())["rows"]
-    assert sorted(r["config"][0] for r in rows) == ["estimator.entropy_coeff=0", "estimator.entropy_coeff=0.1"]
+    assert sorted(c for r in rows for c in r["config"] if c.startswith("estimator.")) == [
+        "estimator.entropy_coeff=0", "estimator.entropy_coeff=0.1"]
 
 
 @pytest.mark.slow

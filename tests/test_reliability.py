@@ -30,7 +30,7 @@ from memrl_trl.evaluate import evaluate_run, parse_overrides
 from memrl_trl.meta import MEMRL
 from memrl_trl.rundir import write_json
 from memrl_trl.validation import ConfigError, NonFiniteError
-from tests.helpers import ROOT, TINY, compose_cfg
+from tests.helpers import ROOT, TINY, compose_cfg, without_wall_times
 
 FORK = multiprocessing.get_context("fork")
 #: a tiny run that goes on until it is stopped: evaluations only at t = 0 (and at the end), a checkpoint each step
@@ -134,8 +134,7 @@ def _interrupt_and_resume(tmp_path: Path, sig: int, seed: int) -> tuple[Path, in
     for name in ("train/adapted_return", "train/meta_grad_norm"):
         assert (run / "metrics/scalars" / f"{name}.csv").read_text() == \
             (tmp_path / "reference/metrics/scalars" / f"{name}.csv").read_text()
-    assert {k: v for k, v in resumed.items() if k != "wall_time_s"} == \
-        {k: v for k, v in reference.items() if k != "wall_time_s"}
+    assert without_wall_times(resumed) == without_wall_times(reference)
     segments = _strict_json(run / "config_history.json")
     assert [s["segment"] for s in segments] == [0, 1] and segments[1]["iteration"] == saved
     assert segments[1]["changed"] == {"iterations": {"from": 100000, "to": total}}

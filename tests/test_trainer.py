@@ -9,7 +9,7 @@ from omegaconf import OmegaConf
 from memrl_trl import trainer
 from memrl_trl.checkpoint import load_checkpoint
 from memrl_trl.meta import MEMRL
-from tests.helpers import ROOT, TINY, compose_cfg, optimal_return_by_hand
+from tests.helpers import ROOT, TINY, compose_cfg, optimal_return_by_hand, without_wall_times
 
 CONTRACT_TASK_KEYS = {"goal", "optimal_return", "meta_return", "adapted_return", "normalized_adapted_return"}
 
@@ -78,7 +78,7 @@ def test_multirun_sweeps_a_value(tmp_path):
 
 
 def _summary_without_time(summary):
-    return {k: v for k, v in summary.items() if k != "wall_time_s"}
+    return without_wall_times(summary)
 
 
 @pytest.mark.slow
@@ -159,8 +159,10 @@ def test_bad_input_fails_before_anything_runs(tmp_path, override, match):
 
 @pytest.mark.slow
 def test_memrl_learns_a_single_task(tmp_path):
-    """Learning sanity: on one goal, MEMRL's adapted policy climbs from ~2% of J* to about half of it or more."""
-    cfg = compose_cfg(["tasks.goal=[[3,3]]", "algo.meta_batch_size=1", "iterations=60", "eval_interval=20",
+    """Learning sanity: on one goal, MEMRL's adapted policy climbs from ~2% of J* to about half of it or more (from the
+    centre start, which this check was sized for; the paper's uniform start takes longer)."""
+    cfg = compose_cfg(["tasks.goal=[[3,3]]", "env.start=[0,0]", "algo.meta_batch_size=1", "iterations=60",
+                       "eval_interval=20",
                        "progress=false", "inner=adam", "inner.beta=0.05", "estimator.baseline=leave_one_out"])
     summary = trainer.train(cfg, tmp_path)
     assert summary["initial"]["normalized_meta_return_mean"] < 0.1
@@ -176,7 +178,7 @@ def test_build_returns_the_runs_components_and_close_closes_both_samplers():
     try:
         assert [f.name for f in dataclasses.fields(parts)] == [
             "tasks", "eval_tasks", "train_env", "eval_env", "policy", "algo", "evaluator", "train_sampler",
-            "eval_sampler", "task_rng", "shard", "train_streams"]
+            "eval_sampler", "task_rng", "shard", "train_streams", "train_trajectories"]
         assert parts.algo.policy is parts.policy and parts.eval_env.batch_size[0] == len(parts.eval_tasks) == 3
         with pytest.raises(dataclasses.FrozenInstanceError):
             parts.algo = None
