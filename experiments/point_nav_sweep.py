@@ -27,9 +27,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import ROOT, command, git_commit, machine, run_dir, run_trainings  # noqa: E402
 from peers_protocol import QUICK, read_run  # noqa: E402
 
-#: (K, β, λ, Adam's learning rate α): around the settings the issue measured (K = 2, β = 0.3, λ = 1, 3e-3)
+#: (K, β, λ, Adam's learning rate α): a first round around the settings the issue measured (K = 2, β = 0.3, λ = 1,
+#: 3e-3), then a second round around the first round's best (K = 2, β = 0.2, λ = 2)
 GRID = [(2, 0.2, 1.0, 0.003), (2, 0.3, 1.0, 0.003), (2, 0.1, 1.0, 0.003), (3, 0.2, 1.0, 0.003),
-        (2, 0.2, 0.5, 0.003), (2, 0.2, 2.0, 0.003), (2, 0.2, 1.0, 0.01)]
+        (2, 0.2, 0.5, 0.003), (2, 0.2, 2.0, 0.003), (2, 0.2, 1.0, 0.01),
+        (2, 0.2, 4.0, 0.003), (2, 0.25, 2.0, 0.003), (2, 0.15, 2.0, 0.003), (2, 0.2, 2.0, 0.005)]
 VALIDATION = ["tasks.split_seed=1", "tasks.num_eval_tasks=40", "seed=100"]
 
 
