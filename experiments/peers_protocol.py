@@ -16,8 +16,8 @@ Protocol (the preset's config holds all of it, see ``conf/experiment/<preset>.ya
 3. Aggregation: the mean over seeds of each seed's mean over tasks, with a Student-t 95% interval over seeds;
    the wall time and the sampled training transitions per second of each run.
 
-Writes ``<out>/<preset>.{json,png}`` and the table as ``<out>/<preset>_table.md`` (``--out``, default
-``docs/results``; docs/results/<preset>.md quotes it). Runs live in
+Writes ``<out>/<preset>_peers.{json,png}`` and the table as ``<out>/<preset>_peers_table.md`` (``--out``,
+default ``docs/results``; docs/results/point_nav.md and cheetah_vel_peers.md quote it). Runs live in
 ``outputs/experiments/<preset>_peers[_quick]/<algo>_seed_<s>`` and are reused when the script runs again.
 """
 
@@ -137,7 +137,7 @@ def main(argv=None) -> dict:
     runs = {a: [read_run(run_dir(name, f"{a}_seed_{s}")) for s in args.seeds] for a in args.algos}
     out = args.out or (Path(tempfile.mkdtemp()) if args.quick else ROOT / "docs" / "results")
     out.mkdir(parents=True, exist_ok=True)
-    stem = args.preset + ("_quick" if args.quick else "")
+    stem = args.preset + "_peers" + ("_quick" if args.quick else "")
     md, data = table(args.preset, runs)
     figure(args.preset, runs, out / f"{stem}.png")
     report = {"command": command(), "commit": git_commit(), "machine": machine(), "seeds": args.seeds,

@@ -31,8 +31,8 @@ Protocol:
    pytorch-maml-rl reports) and the discounted one; the learning curves (training-time evaluations, mean over
    seeds, against sampled transitions); and each algorithm's mean wall time per training run.
 
-Writes ``<out>/<preset>.{json,md,png}`` (``--out``, default ``docs/results``; ``--quick`` writes
-``<preset>_quick.*`` into ``--out`` or a fresh temporary folder). Training runs live in
+Writes ``<out>/<preset>.{json,md,png}`` (``point_nav_baselines.*`` for point_nav; ``--out``, default
+``docs/results``; ``--quick`` writes ``<preset>_quick.*`` into ``--out`` or a fresh temporary folder). Training runs live in
 ``outputs/experiments/<preset>[_quick]/<algo>_seed_<s>`` (their held-out evaluations in ``eval_<preset>/``
 inside each run) and are reused when the script runs again.
 """
@@ -98,6 +98,7 @@ class Preset:
                               "tasks.num_eval_tasks=2", "evaluator.repeats=1", "evaluator.episodes=2")
     targets: str = "locomotion"
     peers: Peers | None = field(default=None)
+    stem: str | None = None    # the outputs' file name (default: the preset's name)
 
 
 # pytorch-maml-rl's configs/maml/halfcheetah-{vel,dir}.yaml: meta-batch-size 40, fast-batch-size 20,
@@ -109,7 +110,9 @@ PRESETS = {
         algos=ALGOS, quick_algos=("memrl", "fomaml"),
         quick=("algo.meta_batch_size=3", "env.num_trajectories=4", "env.horizon=10", "tasks.num_eval_tasks=3",
                "evaluator.repeats=1", "evaluator.episodes=4"),
-        targets="point_nav"),
+        targets="point_nav",
+        # point_nav.md is the peers' protocol page (experiments/peers_protocol.py); this comparison sits beside it
+        stem="point_nav_baselines"),
     "cheetah_vel": Preset(
         title="HalfCheetah-Vel", tasks="{n} held-out target velocities", tasks_short="{n} held-out velocities",
         task="velocity",
@@ -586,7 +589,7 @@ def main(argv=None) -> dict:
         data["targets"] = locomotion_targets(rows, own, data["target_k"], len(args.seeds))
         data["wall_time_line"] = wall_line(wall)
         data["budget"] = budget_line(settings, preset.peers)
-    write_outputs(data, args.out, name)
+    write_outputs(data, args.out, (preset.stem or args.preset) + ("_quick" if args.quick else ""))
     return data
 
 

@@ -114,7 +114,7 @@ def test_theorem1_script_quick(tmp_path):
 def test_point_nav_script_quick(tmp_path):
     out = tmp_path / "out"
     run_script(tmp_path, "experiments/point_nav.py", "--quick", "--out", str(out), timeout=300)
-    data = json.loads((out / "point_nav_quick.json").read_text())
+    data = json.loads((out / "point_nav_baselines_quick.json").read_text())
     K = compose_cfg(["experiment=point_nav", "algo=memrl"]).inner.steps
     assert data["seeds"] == [0] and data["algos"] == ["memrl", "fomaml"] and data["K"] == data["eval_steps"] == K
     assert set(data["rows"]) == {"memrl (own adaptation)", "fomaml (own adaptation)", "random init",
@@ -139,10 +139,10 @@ def test_point_nav_script_quick(tmp_path):
     targets = {t["key"]: t["met"] for t in data["targets"]}
     assert targets["b_memrl_clearly_above_its_k0"] is None and targets["b_memrl_clearly_above_random_init"] is None
     assert isinstance(targets["a_memrl_ge_best_baseline"], bool)
-    md = (out / "point_nav_quick.md").read_text()
+    md = (out / "point_nav_baselines_quick.md").read_text()
     assert "| method | k=0 (before adaptation) |" in md and f"k={K} = K" in md and "--quick" in md
-    assert (out / "point_nav_quick.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert not (ROOT / "docs" / "results" / "point_nav_quick.json").exists()
+    assert (out / "point_nav_baselines_quick.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (ROOT / "docs" / "results" / "point_nav_baselines_quick.json").exists()
 
 
 @pytest.mark.slow

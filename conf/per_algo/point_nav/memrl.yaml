@@ -1,8 +1,9 @@
-# MEMRL on 2-D navigation (experiment=point_nav), from the sweep of experiments/point_nav_sweep.py (training goals
-# only; docs/results/point_nav_sweep.md). K and β: per_algo_inner/point_nav/peers/memrl.yaml.
+# MEMRL on 2-D navigation (experiment=point_nav), from the sweep of experiments/point_nav_sweep.py (validation goals
+# only, never the held-out goals of the headline; docs/results/point_nav.md). K and β:
+# per_algo_inner/point_nav/peers/memrl.yaml.
 algo:
-  lam: 1.0       # λ: with β = 0.2 the proximal pull λ(θ - w) takes a fifth of the distance to w per inner step
-  alpha: 0.003   # Adam's learning rate on the envelope gradient mean_i λ(θ̃_i - w)
+  lam: 2.0       # λ: the paper's; 0.5, 1 and 4 scored within 0.8 of it
+  alpha: 0.005   # Adam's learning rate on the envelope gradient mean_i λ(θ̃_i - w) (0.003: -0.9, 0.01 at λ = 1: -5)
   meta_optimizer:
     _target_: torch.optim.Adam
     _partial_: true
