@@ -110,18 +110,23 @@ def figure(preset: str, runs: dict[str, list[dict]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for algo, seeds in runs.items():
-        points = list(zip(*[r["learning_curve"] for r in seeds]))
-        x = [p[0][0] / 1e6 for p in points]
-        y = [statistics.fmean(q[1] for q in p) for p in points]
-        ax.plot(x, y, marker="o", label=algo)
-    if preset in PEERS:
-        ax.axhline(PEERS[preset][1], color="grey", ls="--", label="pytorch-maml-rl MAML-TRPO")
-    ax.set_xlabel("sampled training transitions (millions)")
-    ax.set_ylabel("undiscounted return after 1 step (held out)")
-    ax.set_title(f"{preset}: mean over seeds")
-    ax.legend()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for zoom, ax in zip((False, True), axes):
+        for algo, seeds in runs.items():
+            points = list(zip(*[r["learning_curve"] for r in seeds]))
+            x = [p[0][0] / 1e6 for p in points]
+            y = [statistics.fmean(q[1] for q in p) for p in points]
+            if zoom:      # from the second evaluation on: the end of training, where the methods differ
+                x, y = x[1:], y[1:]
+            ax.plot(x, y, marker="o", label=algo)
+        if preset in PEERS:
+            ax.axhline(PEERS[preset][1], color="grey", ls="--", label="pytorch-maml-rl MAML-TRPO")
+        ax.set_xlabel("sampled training transitions (millions)")
+        ax.set_ylabel("undiscounted return after 1 step (held out)")
+        ax.set_title(f"{preset}: mean over {len(next(iter(runs.values())))} seeds" + (" (from the 2nd evaluation)"
+                                                                                     if zoom else ""))
+        ax.grid(True, lw=0.3)
+        ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
