@@ -63,7 +63,7 @@ def main(argv=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     report = {"command": command(), "commit": git_commit(), "machine": machine(), "best": best, "runs": data}
     (out / f"{name}.json").write_text(json.dumps(report, indent=2))
-    (out / f"{name}_table.md").write_text(md)
+    (out / f"{name}_table.md").write_text(md)          # docs/results/point_nav_sweep.md quotes it
     print(md)
     return report
 

@@ -32,9 +32,9 @@ Protocol:
    seeds, against sampled transitions); and each algorithm's mean wall time per training run.
 
 Writes ``<out>/<preset>.{json,md,png}`` (``point_nav_baselines.*`` for point_nav; ``--out``, default
-``docs/results``; ``--quick`` writes ``<preset>_quick.*`` into ``--out`` or a fresh temporary folder). Training runs live in
-``outputs/experiments/<preset>[_quick]/<algo>_seed_<s>`` (their held-out evaluations in ``eval_<preset>/``
-inside each run) and are reused when the script runs again.
+``docs/results``; ``--quick`` writes ``<preset>_quick.*`` into ``--out`` or a fresh temporary folder).
+Training runs live in ``outputs/experiments/<preset>[_quick]/<algo>_seed_<s>`` (their held-out evaluations in
+``eval_<preset>/`` inside each run) and are reused when the script runs again.
 """
 
 from __future__ import annotations
