@@ -166,3 +166,23 @@ def test_cheetah_vel_script_quick(tmp_path):
     # equal budgets, and the honest distance to the peers' 80M transitions
     assert len(set(data["budget"]["transitions"])) == 1 and data["budget"]["peers"] == 80_000_000
     assert (out / "cheetah_vel_quick.md").read_text().count("Budget") == 1
+
+
+@pytest.mark.slow
+def test_peers_protocol_and_its_sweep_scripts_quick(tmp_path):
+    """experiments/peers_protocol.py: a row per method and its random init at k = 0, 1 and its own K, the peers'
+    figure on point_nav, equal sampled transitions; point_nav_sweep.py: a row per setting and the best named."""
+    out = tmp_path / "out"
+    run_script(tmp_path, "experiments/peers_protocol.py", "--quick", "--seeds", "0", "--out", str(out), timeout=300)
+    data = json.loads((out / "point_nav_peers_quick.json").read_text())
+    assert set(data["table"]) == {"maml_trpo", "random init, adapted as maml_trpo", "memrl",
+                                  "random init, adapted as memrl"}
+    assert data["table"]["memrl"]["K"] == 2 and set(data["table"]["memrl"]) == {"k0", "k1", "k2", "K"}
+    runs = data["runs"]
+    assert runs["maml_trpo"][0]["train_transitions"] == runs["memrl"][0]["train_transitions"] > 0
+    table = (out / "point_nav_peers_quick_table.md").read_text()
+    assert "| maml_trpo |" in table and "-15.8" in table
+    assert (out / "point_nav_peers_quick.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    run_script(tmp_path, "experiments/point_nav_sweep.py", "--quick", "--out", str(out), timeout=300)
+    sweep = json.loads((out / "point_nav_sweep_quick.json").read_text())
+    assert len(sweep["runs"]) == 2 and sweep["best"] in sweep["runs"]
