@@ -6,7 +6,7 @@
 # training transitions for every method (pytorch-maml-rl's MAML-TRPO reaches its -15.8 after 85 meta-batches of
 # 2 x 40k transitions). The headline is the undiscounted return on 100 held-out goals after ONE adaptation step on
 # 20 episodes (evaluator.adapted_step=1), whatever the method's own K (the curve has every k).
-#   python train.py experiment=point_nav                   # MEMRL (K = 2, β = 0.2, λ = 1, Adam 0.003)
+#   python train.py experiment=point_nav                   # MEMRL (K = 2, β = 0.25, λ = 2, Adam 0.003)
 #   python train.py experiment=point_nav algo=maml_trpo    # the peers' MAML-TRPO
 # Values that belong to one algorithm are in per_algo/point_nav/<algo>.yaml (MEMRL's from the sweep of
 # experiments/point_nav_sweep.py, scored on training goals only). Results: docs/results/point_nav.md.
