@@ -157,10 +157,26 @@ def command() -> str:
                                  and ROOT in Path(sys.argv[0]).parents else sys.argv[0], *sys.argv[1:]])
 
 
+def _leaf(x) -> bool:
+    return not isinstance(x, (dict, list, tuple)) or all(not isinstance(y, (dict, list, tuple)) for y in x)
+
+
+def compact_json(obj, depth: int = 0) -> str:
+    """``json.dumps(obj, indent=2)`` with every list of numbers (or of short rows of them) on one line: the same
+    data, loaded back equal, in a file a tenth as long, so the result files stay readable in a diff."""
+    pad, end = "  " * (depth + 1), "  " * depth
+    if isinstance(obj, dict) and obj:
+        return "{\n" + ",\n".join(f"{pad}{json.dumps(str(k))}: {compact_json(v, depth + 1)}"
+                                   for k, v in obj.items()) + f"\n{end}}}"
+    if isinstance(obj, (list, tuple)) and obj and not all(_leaf(x) for x in obj):
+        return "[\n" + ",\n".join(pad + compact_json(x, depth + 1) for x in obj) + f"\n{end}]"
+    return json.dumps(obj)
+
+
 def write_result(stem: str, data: dict, markdown: str) -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     data = {"command": command(), "commit": git_commit(), "machine": machine(), **data}
-    (RESULTS / f"{stem}.json").write_text(json.dumps(data, indent=2))
+    (RESULTS / f"{stem}.json").write_text(compact_json(data) + "\n")
     footer = (f"\n\nRegenerate: `{data['command']}`  \nCommit: {data['commit']}  \nMachine: {data['machine']}\n")
     (RESULTS / f"{stem}.md").write_text(markdown.rstrip() + footer)
     print(markdown)

@@ -32,7 +32,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import ROOT, ci95, command, git_commit, machine, run_dir, run_trainings  # noqa: E402
+from _common import ROOT, ci95, command, compact_json, git_commit, machine, run_dir, run_trainings  # noqa: E402
 
 #: the peers' published figures this script's table is read against (measured with pytorch-maml-rl here)
 PEERS = {"point_nav": ("pytorch-maml-rl's MAML-TRPO, 85 meta-batches (6.8M transitions), k = 1", -15.8)}
@@ -147,7 +147,7 @@ def main(argv=None) -> dict:
     figure(args.preset, runs, out / f"{stem}.png")
     report = {"command": command(), "commit": git_commit(), "machine": machine(), "seeds": args.seeds,
               "table": data, "runs": runs}
-    (out / f"{stem}.json").write_text(json.dumps(report, indent=2))
+    (out / f"{stem}.json").write_text(compact_json(report) + "\n")
     (out / f"{stem}_table.md").write_text(md + "\n")
     print(md)
     print(f"wrote {out / stem}.json, {stem}_table.md and {stem}.png", flush=True)

@@ -18,7 +18,6 @@ Writes ``<out>/point_nav_sweep.json`` and ``point_nav_sweep_table.md`` (default 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import tempfile
@@ -26,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import ROOT, command, git_commit, machine, run_dir, run_trainings  # noqa: E402
+from _common import ROOT, command, compact_json, git_commit, machine, run_dir, run_trainings  # noqa: E402
 from peers_protocol import QUICK, read_run  # noqa: E402
 
 #: (K, β, λ, Adam's learning rate α): a first round around the settings the issue measured (K = 2, β = 0.3, λ = 1,
@@ -82,7 +81,7 @@ def main(argv=None) -> dict:
     out = args.out or (Path(tempfile.mkdtemp()) if args.quick else ROOT / "docs" / "results")
     out.mkdir(parents=True, exist_ok=True)
     report = {"command": command(), "commit": git_commit(), "machine": machine(), "best": best, "runs": data}
-    (out / f"{name}.json").write_text(json.dumps(report, indent=2))
+    (out / f"{name}.json").write_text(compact_json(report) + "\n")
     (out / f"{name}_table.md").write_text(md)          # docs/results/point_nav_sweep.md quotes it
     print(md)
     return report

@@ -51,7 +51,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import ROOT, RUNS, _train_one, ci95, command, compose, git_commit, machine, run_dir  # noqa: E402
+from _common import ROOT, RUNS, _train_one, ci95, command, compact_json, compose, git_commit, machine, run_dir  # noqa: E402
 from baselines import batches_per_iteration  # noqa: E402
 
 ALGOS = ("memrl", "fomaml", "maml", "reptile", "multitask")
@@ -640,7 +640,7 @@ def plot(data: dict, path: Path) -> None:
 def write_outputs(data: dict, out: Path, stem: str) -> None:
     out.mkdir(parents=True, exist_ok=True)
     plot(data, out / f"{stem}.png")
-    (out / f"{stem}.json").write_text(json.dumps(data, indent=2))
+    (out / f"{stem}.json").write_text(compact_json(data) + "\n")
     text = markdown(data, stem)
     (out / f"{stem}.md").write_text(text)
     print(text)
