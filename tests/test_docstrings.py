@@ -27,7 +27,7 @@ MODULES = _modules_with_examples()
 
 def test_the_examples_are_found():
     # a handful of modules document themselves with examples; finding none would mean the search is broken
-    assert "memrl_trl.objectives.policy_gradient" in MODULES and "memrl_trl.modules.policy" in MODULES
+    assert "memrl_trl.objectives.weights" in MODULES and "memrl_trl.modules.policy" in MODULES
 
 
 @pytest.mark.parametrize("name", MODULES)
