@@ -44,7 +44,6 @@ CPU-time medians are recorded too, since on a shared machine they are less distu
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
@@ -68,6 +67,7 @@ from memrl_trl.adaptation.sampling import TrajectorySampler  # noqa: E402
 from memrl_trl.cli import compose_config  # noqa: E402
 from memrl_trl.envs.locomotion import HalfCheetahVelEnv, quiet_mujoco  # noqa: E402
 from memrl_trl.modules.gaussian import make_gaussian_policy  # noqa: E402
+from memrl_trl.rundir import compact_json  # noqa: E402
 
 OBS, ACT, WIDTH, DEPTH = 17, 6, 64, 2
 ACTION_SCALE, INIT_STD = 10.0, 1.0
@@ -405,7 +405,7 @@ def main(argv=None) -> dict:
               f"{'met' if r['met'] else 'MISSED'}")
     for n in notes(report):
         print("-", n)
-    (out / "cheetah_sampling.json").write_text(json.dumps(report, indent=2))
+    (out / "cheetah_sampling.json").write_text(compact_json(report) + "\n")
     (out / "cheetah_sampling.md").write_text(markdown(report))
     print(f"wrote {out / 'cheetah_sampling.json'} and cheetah_sampling.md", flush=True)
     return report

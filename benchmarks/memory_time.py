@@ -385,7 +385,9 @@ def main(argv=None) -> dict:
         "targets": check_targets(results),
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"{args.name}.json").write_text(json.dumps(report, indent=2))
+    from memrl_trl.rundir import compact_json
+
+    (args.out / f"{args.name}.json").write_text(compact_json(report) + "\n")
     plot(results, args.out / f"{args.name}.png")
     (args.out / f"{args.name}.md").write_text(markdown(report))
     print()

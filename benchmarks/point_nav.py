@@ -36,7 +36,6 @@ a shared machine they are less disturbed by other processes.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -58,6 +57,7 @@ from memrl_trl.envs import PointNavigationEnv  # noqa: E402
 from memrl_trl.meta import MEMRL  # noqa: E402
 from memrl_trl.modules.gaussian import make_gaussian_policy  # noqa: E402
 from memrl_trl.objectives import Estimator  # noqa: E402
+from memrl_trl.rundir import compact_json  # noqa: E402
 
 H, WIDTH, DEPTH = 100, 64, 2
 HYPER = dict(beta=1e-4, lam=1.0, alpha=0.1, gamma=0.99)   # small enough that w stays finite: no baseline
@@ -377,7 +377,7 @@ def main(argv=None) -> dict:
               f"{'met' if r['met'] else 'MISSED'}")
     for n in notes(report):
         print("-", n)
-    (out / "point_nav.json").write_text(json.dumps(report, indent=2))
+    (out / "point_nav.json").write_text(compact_json(report) + "\n")
     plot(report, out / "point_nav.png")
     (out / "point_nav.md").write_text(markdown(report))
     print(f"wrote {out / 'point_nav.json'}, point_nav.png and point_nav.md", flush=True)

@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import os
 import platform
 import statistics
@@ -307,7 +306,9 @@ def main(argv=None) -> dict:
         row["allreduce_ms"] = report["allreduce_ms"][str(row["theta_numel"])]
     report["projection"] = project(report)
     print(table(report))
-    (out / "scaling.json").write_text(json.dumps(report, indent=2) + "\n")
+    from memrl_trl.rundir import compact_json
+
+    (out / "scaling.json").write_text(compact_json(report) + "\n")
     (out / "scaling.md").write_text(markdown(report))
     print(f"wrote {out / 'scaling.json'} and {out / 'scaling.md'}")
     return report

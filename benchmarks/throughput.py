@@ -33,7 +33,6 @@ too, since on a shared machine they are less disturbed by other processes.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -53,6 +52,7 @@ from memrl_trl.envs import GridNavigationEnv  # noqa: E402
 from memrl_trl.meta import MEMRL  # noqa: E402
 from memrl_trl.modules import make_policy  # noqa: E402
 from memrl_trl.objectives import Estimator  # noqa: E402
+from memrl_trl.rundir import compact_json  # noqa: E402
 
 H, K, WIDTH, DEPTH, SIZE = 20, 8, 64, 2, 5
 HYPER = dict(beta=0.02, lam=2.0, alpha=0.1, gamma=0.99)
@@ -361,7 +361,7 @@ def main(argv=None) -> dict:
     for r in report["targets"]:
         print(f"{r['impl']:>18s}  {r['target']:<32s} {r['value']:>12.4g}  goal {r['goal']:<10s} "
               f"{'met' if r['met'] else 'MISSED'}")
-    (out / "throughput.json").write_text(json.dumps(report, indent=2))
+    (out / "throughput.json").write_text(compact_json(report) + "\n")
     plot(report, out / "throughput.png")
     (out / "throughput.md").write_text(markdown(report))
     print(f"wrote {out / 'throughput.json'}, throughput.png and throughput.md", flush=True)

@@ -157,20 +157,12 @@ def command() -> str:
                                  and ROOT in Path(sys.argv[0]).parents else sys.argv[0], *sys.argv[1:]])
 
 
-def _leaf(x) -> bool:
-    return not isinstance(x, (dict, list, tuple)) or all(not isinstance(y, (dict, list, tuple)) for y in x)
+def compact_json(obj) -> str:
+    """:func:`memrl_trl.rundir.compact_json`, imported late: importing memrl_trl loads torch, whose threads
+    :func:`_single_thread` sets first."""
+    from memrl_trl.rundir import compact_json as dump
 
-
-def compact_json(obj, depth: int = 0) -> str:
-    """``json.dumps(obj, indent=2)`` with every list of numbers (or of short rows of them) on one line: the same
-    data, loaded back equal, in a file a tenth as long, so the result files stay readable in a diff."""
-    pad, end = "  " * (depth + 1), "  " * depth
-    if isinstance(obj, dict) and obj:
-        return "{\n" + ",\n".join(f"{pad}{json.dumps(str(k))}: {compact_json(v, depth + 1)}"
-                                   for k, v in obj.items()) + f"\n{end}}}"
-    if isinstance(obj, (list, tuple)) and obj and not all(_leaf(x) for x in obj):
-        return "[\n" + ",\n".join(pad + compact_json(x, depth + 1) for x in obj) + f"\n{end}]"
-    return json.dumps(obj)
+    return dump(obj)
 
 
 def write_result(stem: str, data: dict, markdown: str) -> None:

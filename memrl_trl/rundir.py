@@ -31,7 +31,7 @@ try:
 except ImportError:                # not on POSIX: runs are not locked (a warning says so)
     fcntl = None
 
-__all__ = ["LOCK_NAME", "RUN_OUTPUTS", "RunDirBusy", "RunLock", "archive_outputs", "clean_temp_files",
+__all__ = ["LOCK_NAME", "RUN_OUTPUTS", "RunDirBusy", "RunLock", "archive_outputs", "clean_temp_files", "compact_json",
            "json_safe", "truncate_csv_logs", "write_json", "write_text", "config_changes", "describe_changes"]
 
 log = logging.getLogger(__name__)
@@ -138,6 +138,20 @@ def json_safe(obj):
 def write_json(path: str | os.PathLike, obj, **kwargs) -> None:
     """``json.dumps(obj)`` written atomically; non-finite numbers become ``null``, so the file is valid JSON."""
     write_text(path, json.dumps(json_safe(obj), allow_nan=False, **kwargs))
+
+
+def compact_json(obj, expand: int = 2, _depth: int = 0) -> str:
+    """``obj`` as JSON with the top ``expand`` levels of dicts and lists one entry per line and everything deeper on
+    one line: one line per run or per table row in a result file, so it stays short and reads well in a diff.
+
+    ``json.loads(compact_json(obj)) == obj`` for JSON data (keys become strings, as with ``json.dumps``)."""
+    pad, end = "  " * (_depth + 1), "  " * _depth
+    if _depth < expand and isinstance(obj, dict) and obj:
+        return "{\n" + ",\n".join(f"{pad}{json.dumps(str(k))}: {compact_json(v, expand, _depth + 1)}"
+                                   for k, v in obj.items()) + f"\n{end}}}"
+    if _depth < expand and isinstance(obj, (list, tuple)) and any(isinstance(x, (dict, list, tuple)) for x in obj):
+        return "[\n" + ",\n".join(pad + compact_json(x, expand, _depth + 1) for x in obj) + f"\n{end}]"
+    return json.dumps(obj)
 
 
 def clean_temp_files(run_dir: str | os.PathLike) -> list[Path]:

@@ -188,14 +188,16 @@ def test_peers_protocol_and_its_sweep_scripts_quick(tmp_path):
     assert len(sweep["runs"]) == 2 and sweep["best"] in sweep["runs"]
 
 
-def test_compact_json_is_the_same_data_in_fewer_lines(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
-    from _common import compact_json
+def test_compact_json_is_the_same_data_one_line_per_run():
+    from memrl_trl.rundir import compact_json
 
     data = {"command": "python x.py", "runs": {"a": [{"curve": [[0.0, -87.5], [7.5e5, -45.2]], "k": [0, 1, 2]}]},
             "empty": [], "nan": float("nan"), "seeds": [0, 1, 2], 3: {"nested": [[1, [2]], {"x": None}]}}
     text = compact_json(data)
     back = json.loads(text)
     assert back["runs"] == data["runs"] and back["3"] == data[3] and back["empty"] == [] and back["nan"] != back["nan"]
-    assert '"seeds": [0, 1, 2]' in text and '"curve": [[0.0, -87.5], [750000.0, -45.2]]' in text
-    assert text.count("\n") < json.dumps(data, indent=2).count("\n") / 2
+    lines = text.splitlines()
+    # the top two levels one entry per line, each run (level 2) whole on its line
+    assert '  "seeds": [0, 1, 2],' in lines and '  "command": "python x.py",' in lines
+    assert '    "a": [{"curve": [[0.0, -87.5], [750000.0, -45.2]], "k": [0, 1, 2]}]' in lines
+    assert len(lines) == 12 and compact_json(data, expand=0) == json.dumps(data)
