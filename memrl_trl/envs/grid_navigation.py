@@ -28,12 +28,10 @@ from torchrl.envs import EnvBase
 
 from memrl_trl import streams as task_streams
 from memrl_trl.envs.family import as_tasks
+from memrl_trl.envs.grid_actions import ACTION_NAMES, ACTIONS
 
 __all__ = ["ACTIONS", "ACTION_NAMES", "GridNavigationEnv", "check_goals"]
 
-#: Moves in the paper's order: pause, up, down, right, left (x is the first coordinate).
-ACTIONS = torch.tensor([[0, 0], [0, 1], [0, -1], [1, 0], [-1, 0]], dtype=torch.float32)
-ACTION_NAMES = ("pause", "up", "down", "right", "left")
 
 
 def check_goals(goals: torch.Tensor, size: int, name: str = "goals") -> torch.Tensor:

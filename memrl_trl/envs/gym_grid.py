@@ -19,7 +19,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from memrl_trl.envs.grid_navigation import ACTIONS
+from memrl_trl.envs.grid_actions import ACTIONS
 
 __all__ = ["ENV_ID", "GridNavigationGymEnv"]
 

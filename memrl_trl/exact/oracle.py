@@ -14,13 +14,17 @@ evaluation's sampled returns keep working unchanged.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from tensordict import TensorDictBase
 
 from memrl_trl.envs.family import as_tasks
-from memrl_trl.exact.tabular import TabularGrid
 from memrl_trl.objectives.moreau import squared_distance
 from memrl_trl.objectives.policy_gradient import exact_objective
+
+if TYPE_CHECKING:       # an annotation only: tabular.py imports this module inside TabularGrid.oracle
+    from memrl_trl.exact.tabular import TabularGrid
 
 __all__ = ["ExactOracle"]
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from memrl_trl.envs.grid_navigation import ACTIONS
+from memrl_trl.envs.grid_actions import ACTIONS
 
 __all__ = ["TabularGrid"]
 
