@@ -35,7 +35,7 @@ import math
 import torch
 from tensordict import TensorDictBase
 
-from memrl_trl.envs.family import flat_task_fields, random_generators
+from memrl_trl.envs.family import SupportsExactModel, SupportsFigures, flat_task_fields, random_generators
 from memrl_trl.objectives.policy_gradient import sampled_return, valid_mask
 from memrl_trl.stats import mean_ci95, t975
 
@@ -232,11 +232,10 @@ class ExactEvaluator(_Evaluator):
                  episodes: int | None = None, adapted_step: int | None = None):
         super().__init__(env, policy, gamma, repeats, seed, curve, adapted_step)
         self.batches = _batches(env, episodes)
-        model = getattr(env, "exact_model", None)
-        if not callable(model):
+        if not isinstance(env, SupportsExactModel):
             raise ValueError(f"evaluator=exact needs a tabular task family (an env with exact_model(gamma)); "
                              f"{type(env).__name__} has none. Use evaluator=sampled.")
-        self.tabular = model(self.gamma)
+        self.tabular = env.exact_model(self.gamma)
 
     def _returns(self, params: TensorDictBase, tasks: TensorDictBase) -> torch.Tensor:
         with torch.no_grad():
@@ -341,7 +340,7 @@ class SampledEvaluator(_Evaluator):
                  curve: bool = True, adapted_step: int | None = None):
         super().__init__(env, policy, gamma, repeats, seed, curve, adapted_step)
         self.batches = _batches(env, episodes)
-        self.keep = int(getattr(env, "figure_trajectories", 0) or 0)
+        self.keep = int(env.figure_trajectories or 0) if isinstance(env, SupportsFigures) else 0
 
     def _score(self, sampler, params: TensorDictBase) -> tuple[dict, TensorDictBase]:
         """Per-episode returns ``[N, episodes]`` of each metric at ``params``, and the first batch."""

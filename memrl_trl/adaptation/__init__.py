@@ -2,6 +2,7 @@
 
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
 from memrl_trl.adaptation.sampling import TrajectorySampler
-from memrl_trl.adaptation.source import Objective, ObjectiveSource, SampledSource
+from memrl_trl.adaptation.source import ExactSource, Objective, ObjectiveSource, SampledSource, SamplingSource
 
-__all__ = ["AdaptationResult", "Objective", "ObjectiveSource", "ProximalAscent", "SampledSource", "TrajectorySampler"]
+__all__ = ["AdaptationResult", "ExactSource", "Objective", "ObjectiveSource", "ProximalAscent", "SampledSource",
+           "SamplingSource", "TrajectorySampler"]

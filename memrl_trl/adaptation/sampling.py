@@ -23,6 +23,7 @@ from torchrl.envs.utils import ExplorationType
 
 from memrl_trl import streams as task_streams
 from memrl_trl.adaptation.source import SampledSource
+from memrl_trl.envs.family import SupportsDirectStepping
 from memrl_trl.modules.distributions import InverseCDFCategorical, StreamNormal, normal_sample
 
 __all__ = ["BACKENDS", "TrajectorySampler"]
@@ -36,9 +37,9 @@ def _direct_parts(env, policy) -> tuple[torch.nn.Module, str, list, dict, type, 
            "one ProbabilisticModule (e.g. memrl_trl.modules.make_policy, make_gaussian_policy or make_actor) on envs "
            "with transition(observation, action, **task) and advance_reset_rng() methods, like GridNavigationEnv "
            "and PointNavigationEnv; use backend='collector' (sampler_backend=collector) for other policies or envs.")
-    if not all(callable(getattr(env, name, None)) for name in ("transition", "advance_reset_rng")) \
-            or not hasattr(env, "horizon"):
-        raise TypeError(f"{type(env).__name__} has no transition()/advance_reset_rng() methods. {fix}")
+    if not isinstance(env, SupportsDirectStepping):
+        raise TypeError(f"{type(env).__name__} has no transition()/advance_reset_rng() methods "
+                        f"(memrl_trl.envs.family.SupportsDirectStepping). {fix}")
     inner = getattr(policy, "module", None)
     modules = list(inner) if isinstance(inner, torch.nn.ModuleList) else []
     if len(modules) != 2 or not isinstance(modules[0], TensorDictModule) \

@@ -37,7 +37,7 @@ from typing import Any, Protocol, runtime_checkable
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["Objective", "ObjectiveSource", "SampledSource"]
+__all__ = ["ExactSource", "Objective", "ObjectiveSource", "SampledSource", "SamplingSource"]
 
 
 @runtime_checkable
@@ -71,6 +71,23 @@ class ObjectiveSource(Protocol):
 
     def close(self) -> None:
         """Release the source's resources (a Collector's workers)."""
+
+
+@runtime_checkable
+class SamplingSource(Protocol):
+    """The one verb an algorithm that needs trajectories themselves (MAML-TRPO's post-adaptation batch) asks of
+    its source; the exact oracle has it too, for sampled diagnostics, so pair it with :class:`ExactSource`."""
+
+    def sample(self, params: TensorDictBase | None = None) -> TensorDictBase:
+        """A ``[B, D, H]`` batch of trajectories of π(·; θ_i) on task i."""
+
+
+@runtime_checkable
+class ExactSource(Protocol):
+    """A source whose objectives see the exact J_i (:class:`~memrl_trl.exact.ExactOracle`, ``exact=true``)."""
+
+    def expected_return(self, params: TensorDictBase) -> torch.Tensor:
+        """Exact J_i(θ_i) ``[B]``, differentiable in task-stacked ``params``."""
 
 
 class SampledSource:

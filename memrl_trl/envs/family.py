@@ -25,27 +25,117 @@ this module is the contract in code, and the only place the trainer learns about
   trajectories for a task whichever process runs it, :mod:`memrl_trl.streams`), a reset draws from
   ``memrl_trl.streams.current()`` when that is not ``None``: ``[num_tasks, ...]`` numbers, row i for task i.
 
-**Optional** hooks, reached only through the env (the trainer never imports a family):
+**Optional** capabilities, each a runtime-checkable :class:`typing.Protocol` below, reached only through the env
+(the trainer never imports a family) and tested with ``isinstance(env, <Protocol>)``:
 
-* ``transition(observation, action, **task) -> (next_observation, reward, terminated | None)`` and
-  ``advance_reset_rng()``: the direct sampler's fast path (``sampler_backend=direct``) for envs whose state is
-  their observation.
-* ``exact_model(gamma)``: a tabular model with exact J_i, ∇J_i and J*_i (``evaluator=exact``, ``exact=true``).
-* ``validate_tasks(tasks)``: family checks beyond the spec's bounds (the grid: integer cells).
-* ``plot_run(history, figures_dir)``: the family's own figures of a run; ``figure_trajectories``: how many
-  episodes per task the sampled evaluator keeps for them.
+* :class:`SupportsDirectStepping`: ``transition(observation, action, **task) -> (next_observation, reward,
+  terminated | None)``, ``advance_reset_rng()`` and ``horizon``: the direct sampler's fast path
+  (``sampler_backend=direct``) for envs whose state is their observation.
+* :class:`SupportsExactModel`: ``exact_model(gamma)``, a :class:`TabularModel` with exact J_i, ∇J_i and J*_i
+  (``evaluator=exact``, ``exact=true``).
+* :class:`SupportsTaskValidation`: ``validate_tasks(tasks)``, family checks beyond the spec's bounds (the grid:
+  integer cells; Meta-World: integer task ids).
+* :class:`SupportsFigures`: ``plot_run(history, figures_dir)``, the family's own figures of a run, and
+  ``figure_trajectories``, how many episodes per task the sampled evaluator keeps for them (0: none).
+* :class:`SupportsRandomGenerator`: ``rng``, the env's own ``torch.Generator`` (checkpointed, forked for extra
+  evaluation draws).
+
+A runtime-checkable protocol only checks that the members are *there* (``hasattr``; Python 3.12 on:
+``inspect.getattr_static``), never what they do, so an env must offer a member only when it truly has the
+capability: an env whose ``transition`` depends on its configuration (the MuJoCo families: only with
+``simulator="rollout"`` and no termination) sets it per instance, in ``__init__``, rather than as a property
+that raises. ``tests/envs/test_family_protocols.py`` checks each family's answers.
+
+Figures live in a plotting module per family (:mod:`memrl_trl.envs.plots`), imported inside the env's
+``plot_run``, so importing an env never imports matplotlib; the generic figures of every run are in
+:mod:`memrl_trl.plotting`.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, OneHot
 
-__all__ = ["as_tasks", "env_facts", "flat_task_fields", "random_generators", "task_index", "task_spec",
-           "validate_tasks"]
+__all__ = ["SupportsDirectStepping", "SupportsExactModel", "SupportsFigures", "SupportsRandomGenerator",
+           "SupportsTaskValidation", "TabularModel", "as_tasks", "env_facts", "flat_task_fields",
+           "random_generators", "task_index", "task_spec", "validate_tasks"]
+
+
+# ---- optional capabilities ---------------------------------------------------------------------------------
+@runtime_checkable
+class SupportsDirectStepping(Protocol):
+    """The direct sampler's hooks (``sampler_backend=direct``, :class:`~memrl_trl.adaptation.TrajectorySampler`)."""
+
+    #: the maximum episode length H
+    horizon: int
+
+    def transition(self, observation: torch.Tensor, action: torch.Tensor,
+                   **task: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """One step on plain tensors: ``(next_observation, reward [..., 1], terminated [..., 1] or None)``; ``task``
+        holds the fields of ``("task", <field>)`` by name. ``_step`` should use it too, so the two agree."""
+
+    def advance_reset_rng(self) -> None:
+        """Consume the env's randomness exactly as one reset does, without building its tensordict."""
+
+
+@runtime_checkable
+class TabularModel(Protocol):
+    """What ``exact_model(gamma)`` returns (the grid's :class:`~memrl_trl.exact.TabularGrid`). ``tasks`` is a task
+    TensorDict ``[*T]`` of the family's fields; the model reads the fields it needs."""
+
+    def policy_probs(self, actor, params: TensorDictBase | None = None) -> torch.Tensor:
+        """π(·|s; θ) at every state, ``[S, A]`` or ``[B, S, A]`` for task-stacked ``params``."""
+
+    def expected_return(self, probs: torch.Tensor, tasks: TensorDictBase) -> torch.Tensor:
+        """Exact J_i of ``probs`` on each task, ``[*T]``, differentiable in ``probs``."""
+
+    def optimal_return(self, tasks: TensorDictBase) -> torch.Tensor:
+        """Optimal J*_i of each task, ``[*T]``."""
+
+    def greedy_path(self, probs: torch.Tensor, start=None) -> torch.Tensor:
+        """The states visited by the greedy policy of ``probs`` ``[S, A]``."""
+
+    def oracle(self, policy, sampler=None, num_tasks: int | None = None):
+        """The exact objective source (:class:`~memrl_trl.exact.ExactOracle`) of this model (``exact=true``)."""
+
+
+@runtime_checkable
+class SupportsExactModel(Protocol):
+    """A tabular family: exact returns by dynamic programming (``evaluator=exact``, ``exact=true``)."""
+
+    def exact_model(self, gamma: float) -> TabularModel:
+        """The env's tabular model with discount ``gamma`` (same size, horizon and start distribution)."""
+
+
+@runtime_checkable
+class SupportsTaskValidation(Protocol):
+    """Family rules on task parameters beyond the bounds of ``observation_spec["task"]``."""
+
+    def validate_tasks(self, tasks: TensorDictBase) -> None:
+        """Raise a ``ValueError`` naming the field (``tasks.<field>``) for invalid task parameters ``[n]``."""
+
+
+@runtime_checkable
+class SupportsFigures(Protocol):
+    """The family's own figures of a run (the trainer calls ``plot_run`` after the last evaluation)."""
+
+    #: episodes per task whose observations the sampled evaluator keeps (under ``"trajectories"``) for the figures
+    figure_trajectories: int
+
+    def plot_run(self, history: list[dict], figures: Path) -> None:
+        """Write the family's figures of a run's evaluation ``history`` (entries of the evaluator) to ``figures``."""
+
+
+@runtime_checkable
+class SupportsRandomGenerator(Protocol):
+    """An env with its own generator, which checkpoints save and evaluation draws fork."""
+
+    rng: torch.Generator
 
 
 def task_spec(env):
@@ -76,9 +166,8 @@ def validate_tasks(tasks: TensorDictBase, env, name: str = "tasks") -> TensorDic
     if given != expected:
         raise ValueError(f"{name} has fields {sorted(given)} but {type(env).__name__} takes {sorted(expected)}; "
                          f"give the task sampler exactly these fields.")
-    check = getattr(env, "validate_tasks", None)
-    if callable(check):                 # the family's own rules first: their messages are the most specific
-        check(tasks)
+    if isinstance(env, SupportsTaskValidation):     # the family's own rules first: their messages are the most specific
+        env.validate_tasks(tasks)
     bd = env.batch_dims
     for field in sorted(expected):
         leaf = spec[field]
@@ -152,8 +241,7 @@ def task_index(task: TensorDictBase, pool: TensorDictBase) -> int | None:
 
 def random_generators(env) -> list[torch.Generator]:
     """The env's own generators (``env.rng``), which checkpoints save and evaluation draws fork."""
-    rng = getattr(env, "rng", None)
-    return [rng] if isinstance(rng, torch.Generator) else []
+    return [env.rng] if isinstance(env, SupportsRandomGenerator) and isinstance(env.rng, torch.Generator) else []
 
 
 def as_tasks(value, field: str = "goal") -> TensorDictBase:

@@ -163,6 +163,9 @@ class GridNavigationEnv(EnvBase):
 
         return TabularGrid.from_env(self, gamma=gamma)
 
+    #: episodes per task the sampled evaluator keeps for :meth:`plot_run`: none, its panels need the exact paths
+    figure_trajectories = 0
+
     def plot_run(self, history: list[dict], figures: Path) -> None:
         """The paper's Figure 1 panels: greedy adapted paths at the first and last evaluation, and per-task
         reward curves (``navigation.png``, ``reward_curves.png``; needs the exact evaluator's paths)."""

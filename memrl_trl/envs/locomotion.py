@@ -93,8 +93,8 @@ class MujocoTaskEnv(EnvBase):
             ``benchmarks/cheetah_sampling.py``). ``"auto"`` (default): ``"rollout"``
             where the family supports it. Resets always go through gymnasium (its reset noise and task setting).
             With ``"rollout"`` and no termination (the HalfCheetahs) the env also offers the direct sampler's
-            hooks (:meth:`transition`, :meth:`advance_reset_rng`): ``sampler_backend=direct`` then draws the
-            Collector's batches, bit for bit, without its per-step TensorDicts.
+            hooks (``transition``, set per instance, and :meth:`advance_reset_rng`): ``sampler_backend=direct``
+            then draws the Collector's batches, bit for bit, without its per-step TensorDicts.
         **env_kwargs: passed to the gymnasium env (e.g. ``ctrl_cost_weight``, ``reset_noise_scale``).
 
     Keys: ``"observation"`` (float32), ``("task", <field>)`` (float32 ``[..., 1]``), ``"elapsed_steps"`` (int64
@@ -142,6 +142,11 @@ class MujocoTaskEnv(EnvBase):
             self._physics_layout = mujoco.mjtState.mjSTATE_FULLPHYSICS
             self._physics = np.zeros((B * D, mujoco.mj_stateSize(sim.model, self._physics_layout)))
             self._rollout_data = [mujoco.MjData(sim.model)]
+        if self._offers_transition():
+            # An instance attribute, set only where the step exists: isinstance(env, SupportsDirectStepping)
+            # (memrl_trl.envs.family) checks that `transition` is there, so its presence has to be the answer; a
+            # property that raised would be found by Python 3.12's inspect.getattr_static all the same.
+            self.transition = self._rollout_transition
         self._make_specs()
         self._tasks = TensorDict({f: torch.full((B, 1), float(self.default_task.get(f, lo)))
                                   for f, (lo, _) in self.task_fields.items()}, batch_size=[B])
@@ -272,18 +277,16 @@ class MujocoTaskEnv(EnvBase):
         action = action.detach().to("cpu", torch.float64).reshape(B * D, -1).numpy()
         return np.clip(action / self.action_scale, self._low, self._high)
 
-    @property
-    def transition(self):
-        """The direct sampler's step (``sampler_backend=direct``): ``transition(observation, action, **task) ->
-        (next_observation, reward, None)``, where the observation and the task are those of the sub-envs' own
-        state (set at their last reset) and only the action is read. Offered with ``simulator="rollout"`` and no
-        termination (the HalfCheetahs); absent otherwise, so the direct sampler refuses the env with its message."""
-        if self.simulator != "rollout" or self.info_keys or self.terminates:
-            raise AttributeError(f"{type(self).__name__} with simulator={self.simulator!r} has no transition(); "
-                                 f"use sampler_backend=collector.")
-        return self._transition
+    def _offers_transition(self) -> bool:
+        """Whether this env has the direct sampler's step: ``simulator="rollout"`` and no termination or info
+        keys (the HalfCheetahs)."""
+        return self.simulator == "rollout" and not self.info_keys and not self.terminates
 
-    def _transition(self, observation: torch.Tensor, action: torch.Tensor, **task) -> tuple:
+    def _rollout_transition(self, observation: torch.Tensor, action: torch.Tensor, **task) -> tuple:
+        """The direct sampler's step (``sampler_backend=direct``), offered as ``env.transition`` where
+        :meth:`_offers_transition`: ``transition(observation, action, **task) -> (next_observation, reward, None)``,
+        where the observation and the task are those of the sub-envs' own state (set at their last reset) and only
+        the action is read."""
         B, D = self.batch_size
         obs, reward, _, _ = self._rollout_step(self._simulator_action(action))
         return (torch.from_numpy(obs).to(torch.float32).view(B, D, self._obs_dim).to(self.device),

@@ -34,7 +34,7 @@ from tensordict import TensorDictBase
 from torch.distributions import kl_divergence
 
 from memrl_trl.adaptation.proximal import ProximalAscent
-from memrl_trl.adaptation.source import SampledSource
+from memrl_trl.adaptation.source import ExactSource, SampledSource, SamplingSource
 from memrl_trl.meta.base import MetaStep, adaptation_metrics
 from memrl_trl.meta.common import like, td_norm
 from memrl_trl.meta.maml import MAML
@@ -157,7 +157,7 @@ class MAMLTRPO(MAML):
         return w_rep, theta, result
 
     def step(self, source) -> MetaStep:
-        if not callable(getattr(source, "sample", None)) or hasattr(source, "tabular"):
+        if not isinstance(source, SamplingSource) or isinstance(source, ExactSource):
             raise ValueError("MAML-TRPO samples its train and post-adaptation episodes; it has no exact counterpart "
                              "(run with exact=false).")
         tr, keys = self.trust_region, list(self.w.keys(True, True))
