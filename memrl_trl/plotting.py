@@ -1,5 +1,9 @@
-"""Figures of a run: return against the inner step k and over meta-iterations (every family), and the grid's
-panels after the paper's Figure 1 (navigation maps, per-task reward curves).
+"""Figures of a run that every family gets: return against the inner step k and over meta-iterations, and the
+adaptation curves of ``python -m memrl_trl.evaluate``; plus the helpers the families' own figures share.
+
+A family's own figures (the grid's panels after the paper's Figure 1, point navigation's trajectories) are in its
+module of :mod:`memrl_trl.envs.plots`, reached through the env's ``plot_run``
+(:class:`~memrl_trl.envs.family.SupportsFigures`), so this module names no family.
 
 Figures are drawn on ``matplotlib.figure.Figure`` objects and written to files, without pyplot, so importing
 this module never changes the backend of a notebook or script.
@@ -10,65 +14,20 @@ from __future__ import annotations
 import matplotlib
 from matplotlib.figure import Figure
 
-__all__ = ["navigation_map", "plot_adaptation_curves", "plot_inner_step_curves", "plot_learning_curve",
-           "plot_navigation", "plot_reward_curves"]
+__all__ = ["COLORS", "new_figure", "plot_adaptation_curves", "plot_inner_step_curves", "plot_learning_curve",
+           "save_figure"]
 
-_COLORS = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+#: the colour cycle of matplotlib's defaults: task or line i gets ``COLORS[i % len(COLORS)]``
+COLORS = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
 
 
-def _figure(**kwargs) -> Figure:
+def new_figure(**kwargs) -> Figure:
+    """A ``matplotlib.figure.Figure`` (no pyplot, so no backend is chosen or changed)."""
     return Figure(**kwargs)
 
 
-def navigation_map(ax, size: int, goals, paths, title: str = "") -> None:
-    """Draw the grid, each task's goal (star) and the greedy path of its adapted policy (line)."""
-    for i, (goal, path) in enumerate(zip(goals, paths)):
-        c = _COLORS[i % len(_COLORS)]
-        xs, ys = zip(*path)
-        # a small per-task offset keeps overlapping paths visible
-        off = 0.08 * (i - (len(goals) - 1) / 2)
-        ax.plot([x + off for x in xs], [y + off for y in ys], "-o", color=c, ms=3, lw=1.5,
-                label=f"task {i} {tuple(goal)}")
-        ax.plot(*goal, marker="*", color=c, ms=16, mec="k")
-    ax.plot(*paths[0][0], "ks", ms=8, label="start")
-    ax.set_xlim(-size - 0.5, size + 0.5)
-    ax.set_ylim(-size - 0.5, size + 0.5)
-    ax.set_xticks(range(-size, size + 1))
-    ax.set_yticks(range(-size, size + 1))
-    ax.grid(True, lw=0.3)
-    ax.set_aspect("equal")
-    ax.set_title(title)
-
-
-def plot_navigation(first: dict, last: dict, size: int, path) -> None:
-    """Two maps: greedy adapted paths at the first and at the last evaluation (Figure 1, left and middle)."""
-    fig = _figure(figsize=(10, 5))
-    axes = fig.subplots(1, 2)
-    for ax, entry in zip(axes, (first, last)):
-        navigation_map(ax, size, entry["goal"], entry["paths"], title=f"adapted policies, t = {entry['iteration']}")
-    axes[1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-
-
-def plot_reward_curves(history: list[dict], path) -> None:
-    """Per-task return of θ̃_i^t against t (Figure 1, right): sampled (mean over D) and exact normalised."""
-    its = [h["iteration"] for h in history]
-    n = len(history[0]["goal"])
-    fig = _figure(figsize=(11, 4))
-    ax_s, ax_n = fig.subplots(1, 2)
-    for i in range(n):
-        c = _COLORS[i % len(_COLORS)]
-        label = f"task {i} {tuple(history[0]['goal'][i])}"
-        ax_s.plot(its, [h["sampled_adapted_return"][i] for h in history], "-o", color=c, ms=3, label=label)
-        ax_s.axhline(history[0]["optimal_return"][i], color=c, ls=":", lw=1)
-        ax_n.plot(its, [h["normalized_adapted_return"][i] for h in history], "-o", color=c, ms=3, label=label)
-        ax_n.plot(its, [h["normalized_meta_return"][i] for h in history], "--", color=c, lw=1)
-    ax_s.set(xlabel="iteration t", ylabel="return of θ̃_i (mean over D trajectories)",
-             title="sampled adapted return (dotted: J*)")
-    ax_n.set(xlabel="iteration t", ylabel="J_i / J*_i", title="exact normalized return (dashed: meta-policy w)",
-             ylim=(0, 1.05))
-    ax_n.legend(fontsize=8)
+def save_figure(fig: Figure, path) -> None:
+    """Lay ``fig`` out tightly and write it to ``path`` at 120 dpi, as every figure of a run."""
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
@@ -85,10 +44,10 @@ def plot_adaptation_curves(curves: dict, path, K: int | None = None, title: str 
         metric: ``normalized_return`` (exact, J_i / J*_i) or a sampled return (``sampled_return``,
             ``sampled_undiscounted_return``).
     """
-    fig = _figure(figsize=(6.5, 4.2))
+    fig = new_figure(figsize=(6.5, 4.2))
     ax = fig.subplots()
     for i, (label, c) in enumerate(curves.items()):
-        color = _COLORS[i % len(_COLORS)]
+        color = COLORS[i % len(COLORS)]
         ks, mean = c["steps"], c[f"{metric}_mean"]
         ax.plot(ks, mean, "-o", ms=3, color=color, label=label)
         if "ci95" in c:
@@ -106,8 +65,7 @@ def plot_adaptation_curves(curves: dict, path, K: int | None = None, title: str 
     ax.set(xlabel="inner steps k", title=title)
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path)
 
 
 def _curve_metric(entry: dict) -> str:
@@ -121,9 +79,9 @@ def plot_inner_step_curves(first: dict, last: dict, path) -> None:
     if "curve" not in last:
         return
     metric = _curve_metric(last)
-    fig = _figure(figsize=(6.5, 4.2))
+    fig = new_figure(figsize=(6.5, 4.2))
     ax = fig.subplots()
-    for entry, color in ((first, _COLORS[0]), (last, _COLORS[1])):
+    for entry, color in ((first, COLORS[0]), (last, COLORS[1])):
         ks, rows = entry["curve"]["k"], entry["curve"][metric]       # rows: [k][task]
         for i in range(len(rows[0])):
             ax.plot(ks, [r[i] for r in rows], color=color, lw=0.6, alpha=0.35)
@@ -134,8 +92,7 @@ def plot_inner_step_curves(first: dict, last: dict, path) -> None:
     ax.set_xticks(first["curve"]["k"] if len(first["curve"]["k"]) <= 16 else ax.get_xticks())
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path)
 
 
 def plot_learning_curve(history: list[dict], headline: str, path) -> None:
@@ -143,16 +100,15 @@ def plot_learning_curve(history: list[dict], headline: str, path) -> None:
     of the adapted return where the evaluator gives one."""
     meta = headline.replace("adapted", "meta")
     its = [h["iteration"] for h in history]
-    fig = _figure(figsize=(6.5, 4.2))
+    fig = new_figure(figsize=(6.5, 4.2))
     ax = fig.subplots()
-    ax.plot(its, [h["mean"][headline] for h in history], "-o", ms=3, color=_COLORS[0], label="adapted θ̃")
+    ax.plot(its, [h["mean"][headline] for h in history], "-o", ms=3, color=COLORS[0], label="adapted θ̃")
     band = [h["mean"].get(headline + "_ci95") for h in history]
     if all(b is not None for b in band):
-        ax.fill_between(its, [b[0] for b in band], [b[1] for b in band], color=_COLORS[0], alpha=0.2, lw=0)
+        ax.fill_between(its, [b[0] for b in band], [b[1] for b in band], color=COLORS[0], alpha=0.2, lw=0)
     if all(meta in h["mean"] for h in history):
-        ax.plot(its, [h["mean"][meta] for h in history], "--", color=_COLORS[1], label="meta-policy w")
+        ax.plot(its, [h["mean"][meta] for h in history], "--", color=COLORS[1], label="meta-policy w")
     ax.set(xlabel="meta-iteration t", ylabel=f"{headline.replace('_', ' ')} (mean over tasks)")
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path)

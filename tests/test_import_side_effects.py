@@ -67,7 +67,8 @@ plotting.plot_learning_curve(history, "normalized_adapted_return", out / "learni
 curves = {"memrl": {"steps": [0, 1, 2], "normalized_return_mean": [0.1, 0.5, 0.7]}}
 plotting.plot_adaptation_curves(curves, out / "adaptation_curves.png", K=1)
 entry = {"iteration": 0, "goal": [[1, 1], [-1, 0]], "paths": [[(0, 0), (1, 0), (1, 1)], [(0, 0), (-1, 0)]]}
-plotting.plot_navigation(entry, dict(entry, iteration=2), 2, out / "navigation.png")
+from memrl_trl.envs.plots import grid as grid_plots
+grid_plots.plot_navigation(entry, dict(entry, iteration=2), 2, out / "navigation.png")
 after_plots = state()
 print("STATE " + json.dumps({"before": before, "after import": after_import, "after plots": after_plots,
                              "modules": names}))

@@ -168,13 +168,15 @@ class GridNavigationEnv(EnvBase):
 
     def plot_run(self, history: list[dict], figures: Path) -> None:
         """The paper's Figure 1 panels: greedy adapted paths at the first and last evaluation, and per-task
-        reward curves (``navigation.png``, ``reward_curves.png``; needs the exact evaluator's paths)."""
-        from memrl_trl.plotting import plot_navigation, plot_reward_curves
+        reward curves (``navigation.png``, ``reward_curves.png``; needs the exact evaluator's paths).
 
-        if "paths" not in history[0]:
-            return
-        plot_navigation(history[0], history[-1], self.size, figures / "navigation.png")
-        plot_reward_curves(history, figures / "reward_curves.png")
+        A thin hook: the figures are in :mod:`memrl_trl.envs.plots.grid`, imported here so that importing the env
+        never imports matplotlib. The hook stays on the env because the env is all the trainer knows of a family
+        (:class:`~memrl_trl.envs.family.SupportsFigures`) and it holds what the figures need besides the history
+        (the grid's ``size``)."""
+        from memrl_trl.envs.plots.grid import plot_run
+
+        plot_run(history, figures, self.size)
 
     # ---- EnvBase hooks --------------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:

@@ -260,51 +260,18 @@ class PointNavigationEnv(EnvBase):
 
     def plot_run(self, history: list[dict], figures: Path, max_tasks: int = 8) -> None:
         """``trajectories.png``: the first episodes of each evaluation task's adapted policy with its goal, at the
-        first and at the last evaluation (at most ``max_tasks`` tasks, so the paths stay readable)."""
-        from matplotlib.figure import Figure
+        first and at the last evaluation (at most ``max_tasks`` tasks, so the paths stay readable).
 
-        entries = [h for h in (history[0], history[-1]) if "trajectories" in h]
-        if not entries:
-            return
-        fig = Figure(figsize=(5.2 * len(entries), 5))
-        axes = fig.subplots(1, len(entries), squeeze=False)[0]
-        for ax, entry in zip(axes, entries):
-            n = min(max_tasks, len(entry["goal"]))
-            self.plot_trajectories(ax, entry["goal"][:n], entry["trajectories"][:n],
-                                   title=f"adapted policies (k = K), t = {entry['iteration']}")
-        fig.tight_layout()
-        fig.savefig(figures / "trajectories.png", dpi=120)
+        A thin hook: the figures are in :mod:`memrl_trl.envs.plots.point`, imported here so that importing the env
+        never imports matplotlib; the hook stays on the env because the env is all the trainer knows of a family
+        (:class:`~memrl_trl.envs.family.SupportsFigures`)."""
+        from memrl_trl.envs.plots.point import plot_run
+
+        plot_run(history, figures, max_tasks)
 
     def plot_trajectories(self, ax, goals, trajectories, title: str = "") -> None:
-        """Draw trajectories of (adapted) policies with their goals on a matplotlib ``Axes``.
+        """Draw trajectories of (adapted) policies with their goals on a matplotlib ``Axes``
+        (:func:`memrl_trl.envs.plots.point.plot_trajectories`, which documents the arguments)."""
+        from memrl_trl.envs.plots.point import plot_trajectories
 
-        Each task gets one colour: its paths as thin translucent lines, its goal as a star; the start (the
-        origin) is a black square. Only ``ax`` is drawn on (no figure or backend is created or changed).
-
-        Args:
-            ax: a matplotlib ``Axes``.
-            goals: ``[N, 2]`` goals (tensor or nested lists).
-            trajectories: ``[N, n, H+1, 2]`` positions of each task's first n episodes, the start included
-                (tensor or nested lists; paths of different lengths are fine).
-            title: the axes' title.
-        """
-        import matplotlib
-
-        colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
-        goals = torch.as_tensor(goals, dtype=torch.float32).detach().cpu().reshape(-1, 2)
-        if len(trajectories) != len(goals):
-            raise ValueError(
-                f"plot_trajectories got {len(goals)} goals but trajectories for {len(trajectories)} tasks; "
-                f"pass trajectories of shape [N, n, H+1, 2] with N = len(goals)."
-            )
-        for i, (goal, paths) in enumerate(zip(goals, trajectories)):
-            c = colors[i % len(colors)]
-            for path in paths:
-                xy = torch.as_tensor(path, dtype=torch.float32).detach().cpu().reshape(-1, 2)
-                ax.plot(xy[:, 0].tolist(), xy[:, 1].tolist(), "-", color=c, lw=0.8, alpha=0.5)
-            gx, gy = goal.tolist()
-            ax.plot([gx], [gy], marker="*", ls="none", color=c, ms=14, mec="k", label=f"task {i} ({gx:.2f}, {gy:.2f})")
-        ax.plot([0.0], [0.0], marker="s", ls="none", color="k", ms=7, label="start")
-        ax.set_aspect("equal")
-        ax.grid(True, lw=0.3, alpha=0.5)
-        ax.set_title(title)
+        plot_trajectories(ax, goals, trajectories, title)

@@ -86,3 +86,28 @@ def test_metaworld_validates_its_task_ids_and_steps_through_gymnasium():
 def test_a_plain_object_offers_nothing():
     assert _answers(object()) == set()
     assert random_generators(object()) == []
+
+
+def test_importing_the_envs_imports_no_matplotlib():
+    import subprocess
+    import sys
+
+    code = ("import sys; import memrl_trl.envs, memrl_trl.envs.grid_navigation, memrl_trl.envs.point_navigation; "
+            "import memrl_trl.envs.plots; print('matplotlib' in sys.modules)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip() == "False"
+
+
+def test_the_families_plot_run_hooks_write_their_figures(tmp_path):
+    grid = GridNavigationEnv(num_tasks=2, num_trajectories=1, size=2, horizon=2)
+    entry = {"iteration": 0, "goal": [[1, 1], [-1, 0]], "paths": [[(0, 0), (1, 0), (1, 1)], [(0, 0), (-1, 0)]],
+             "sampled_adapted_return": [0.5, 0.4], "optimal_return": [1.0, 1.0],
+             "normalized_adapted_return": [0.5, 0.4], "normalized_meta_return": [0.2, 0.1]}
+    grid.plot_run([entry, dict(entry, iteration=3)], tmp_path)
+    assert (tmp_path / "navigation.png").exists() and (tmp_path / "reward_curves.png").exists()
+    grid.plot_run([{"iteration": 0, "goal": [[1, 1]]}], tmp_path / "none")      # no paths (sampled): no figure
+    point = PointNavigationEnv(num_tasks=2, num_trajectories=1, horizon=2)
+    paths = [[[[0.0, 0.0], [0.1, 0.0], [0.2, 0.1]]], [[[0.0, 0.0], [-0.1, 0.0], [-0.1, -0.1]]]]
+    point.plot_run([{"iteration": 0, "goal": [[0.2, 0.1], [-0.1, -0.1]], "trajectories": paths}], tmp_path)
+    assert (tmp_path / "trajectories.png").exists()
