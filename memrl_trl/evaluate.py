@@ -16,15 +16,18 @@ Overrides:
   replaces that node); a key the run's config lacks is refused (a typo) unless written ``+key=value``;
 * evaluation options under ``eval.``:
 
-  ``eval.max_steps`` (default 2K), ``eval.repeats`` (3), ``eval.goals`` (``eval``: the task sampler's evaluation
-  tasks, e.g. the held-out goals of ``tasks=uniform``; or ``train``: its finite training pool),
+  ``eval.max_steps`` (default 2K), ``eval.repeats`` (3), ``eval.goals`` (which task set, whatever the family's
+  task fields; the name is kept from the grid: ``eval``: the task sampler's evaluation tasks, e.g. the held-out
+  goals of ``tasks=uniform``; or ``train``: its finite training pool),
   ``eval.evaluator`` (``exact`` or ``sampled``; default: the run's), ``eval.episodes`` (sampled: fresh episodes
   per task and point; default: the env's D), ``eval.init`` (``run``: the checkpoint's w;
   ``random``: a fresh initialisation of the same policy, one per repeat; or another run directory, whose w is
   adapted by this run's algorithm), ``eval.seed`` (the run's seed), ``eval.out`` (``RUN_DIR/eval``),
   ``eval.name`` (``adaptation_curve``).
 
-Writes ``<eval.out>/<eval.name>.json`` and ``.png`` and returns the JSON dict.
+Writes ``<eval.out>/<eval.name>.json`` and ``.png`` and returns the JSON dict: ``tasks`` holds every task field
+(:func:`~memrl_trl.envs.family.flat_task_fields`); ``goals`` (the first field: the grid's goals), ``goals_set`` and
+the ``*_per_goal`` / ``*_min_over_goals`` keys keep the names that result readers use, one entry per task.
 
 >>> python -m memrl_trl.evaluate outputs/2026-12-13/17-00-00 tasks=uniform eval.max_steps=32   # doctest: +SKIP
 """
@@ -58,27 +61,27 @@ EVAL_DEFAULTS = {"max_steps": None, "repeats": 3, "goals": "eval", "init": "run"
                  "name": "adaptation_curve", "evaluator": None, "episodes": None}
 
 
-def adaptation_curve(algo, source, tabular, goals, max_steps: int) -> torch.Tensor:
+def adaptation_curve(algo, source, tabular, tasks, max_steps: int) -> torch.Tensor:
     """Exact normalized returns J_i(θ_i^k) / J*_i along one adaptation of ``algo`` from its current w.
 
     Args:
         algo: a :class:`~memrl_trl.meta.MetaAlgorithm` (its ``adapt`` is the adaptation measured).
-        source: a sampler (or exact oracle) with ``len(goals)`` tasks.
-        tabular: the tabular model of the env (the env's ``exact_model``), for exact J and J*.
-        goals: ``[N, 2]`` goals (or task parameters ``{"goal": [N, 2]}``).
+        source: a sampler (or exact oracle) with ``len(tasks)`` tasks.
+        tabular: the tabular model of the env (the env's ``exact_model``), for exact J and J*; it reads the task
+            fields it needs from ``tasks``.
+        tasks: task parameters ``[N]`` (a TensorDict of any fields; a bare tensor is taken as the ``goal`` field).
         max_steps: the last k of the curve.
 
     Returns:
-        ``[max_steps + 1, N]``: row k holds every goal's normalized return after k inner steps. A task that
+        ``[max_steps + 1, N]``: row k holds every task's normalized return after k inner steps. A task that
         stops early (the ν rule) keeps its last value.
     """
-    tasks = as_tasks(goals)
-    goals = tasks["goal"]
+    tasks = as_tasks(tasks)
     source.set_tasks(tasks)
-    j_star = tabular.optimal_return(goals)
+    j_star = tabular.optimal_return(tasks)
     points, _ = adaptation_iterates(algo, source, max_steps)
     with torch.no_grad():
-        return torch.stack([tabular.expected_return(tabular.policy_probs(algo.policy, p), goals) / j_star
+        return torch.stack([tabular.expected_return(tabular.policy_probs(algo.policy, p), tasks) / j_star
                             for p in curve_points(points, max_steps)])
 
 
@@ -198,17 +201,18 @@ def random_init(cfg: DictConfig, env, seed: int) -> TensorDictBase:
 
 def _aggregate(curves: torch.Tensor, metric: str) -> dict:
     """Means, spreads and CIs of curves ``[repeats, k, N]`` of one metric, under ``<metric>_*`` keys."""
-    per_goal = curves.mean(0)                          # [k, N]
-    mean_over_goals = curves.mean(-1)                  # [repeats, k]
+    per_task = curves.mean(0)                          # [k, N]
+    mean_over_tasks = curves.mean(-1)                  # [repeats, k]
     R = curves.shape[0]
-    cis = [list(mean_ci95(mean_over_goals[:, k].tolist())[1:]) for k in range(curves.shape[1])]
+    cis = [list(mean_ci95(mean_over_tasks[:, k].tolist())[1:]) for k in range(curves.shape[1])]
+    # the "goal" in the key names is every task (any family), kept for the readers of results
     return {
-        f"{metric}_mean": mean_over_goals.mean(0).tolist(),
-        f"{metric}_std_over_repeats": (mean_over_goals.std(0) if R > 1 else torch.zeros(curves.shape[1])).tolist(),
+        f"{metric}_mean": mean_over_tasks.mean(0).tolist(),
+        f"{metric}_std_over_repeats": (mean_over_tasks.std(0) if R > 1 else torch.zeros(curves.shape[1])).tolist(),
         f"{metric}_ci95_over_repeats": [[c[0] for c in cis], [c[1] for c in cis]],
-        f"{metric}_min_over_goals": per_goal.min(-1).values.tolist(),
-        f"{metric}_per_goal": per_goal.T.tolist(),                           # [N][k]
-        f"{metric}_per_repeat": mean_over_goals.tolist(),                    # [repeats][k]
+        f"{metric}_min_over_goals": per_task.min(-1).values.tolist(),
+        f"{metric}_per_goal": per_task.T.tolist(),                           # [N][k]
+        f"{metric}_per_repeat": mean_over_tasks.tolist(),                    # [repeats][k]
         f"{metric}_per_repeat_per_goal": curves.transpose(1, 2).tolist(),   # [repeats][N][k]
     }
 
@@ -228,19 +232,19 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
         cfg.evaluator = OmegaConf.load(CONF_DIR / "evaluator" / "exact.yaml")
     seed = int(cfg.seed if opts["seed"] is None else opts["seed"])
     parts = build(cfg)
-    parts.close()           # the run's samplers: the curves use a sampler of their own, on the chosen goals
-    algo, policy, tasks = parts.algo, parts.policy, parts.tasks
+    parts.close()           # the run's samplers: the curves use a sampler of their own, on the chosen tasks
+    algo, policy, task_sampler = parts.algo, parts.policy, parts.tasks
     K = int(algo.inner.steps)
     max_steps = 2 * K if opts["max_steps"] is None else opts["max_steps"]
     if max_steps < 1:
         raise ValueError(f"eval.max_steps must be >= 1; got {max_steps}.")
     if opts["goals"] == "eval":
-        goals = tasks.eval_tasks()
-    elif tasks.train_tasks is None:
+        tasks = task_sampler.eval_tasks()
+    elif task_sampler.train_tasks is None:
         raise ValueError("eval.goals=train needs a finite pool of training tasks; this run's task sampler draws "
                          "fresh tasks every meta-batch (set tasks.num_train_tasks, or use eval.goals=eval).")
     else:
-        goals = tasks.train_tasks.clone()
+        tasks = task_sampler.train_tasks.clone()
 
     init = str(opts["init"])
     if init == "run":
@@ -251,8 +255,8 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
         _, other = load_run(init)
         w0 = other["algo"]["w"]
 
-    env = instantiate(cfg.env)(num_tasks=len(goals), seed=seed + 2)
-    env.set_task(goals)
+    env = instantiate(cfg.env)(num_tasks=len(tasks), seed=seed + 2)
+    env.set_task(tasks)
     source = TrajectorySampler(env, policy, backend=cfg.get("sampler_backend", "collector"))
     if cfg.get("exact", False):
         source = env.exact_model(cfg.gamma).oracle(policy, source)
@@ -264,13 +268,13 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
         for r in range(opts["repeats"]):
             torch.manual_seed(seed + 1000 * r)
             load_w(algo, random_init(cfg, env, seed + 1 + r) if w0 is None else w0)
-            entry = evaluator(algo, source, goals, iteration=0, steps=max_steps, repeats=1)
+            entry = evaluator(algo, source, tasks, iteration=0, steps=max_steps, repeats=1)
             for m in metrics:
                 if m in entry["curve"]:
                     rows.setdefault(m, []).append(torch.tensor(entry["curve"][m]))       # [k, N]
     finally:
         source.close()
-    fields = flat_task_fields(goals)
+    fields = flat_task_fields(tasks)
     result = {
         "run_dir": str(run_dir),
         "algo": algo.name,
@@ -286,7 +290,7 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
         "overrides": list(overrides),
     }
     if evaluator.name == "exact":
-        result["optimal_return"] = evaluator.tabular.optimal_return(goals["goal"]).tolist()
+        result["optimal_return"] = evaluator.tabular.optimal_return(tasks).tolist()
     for m, curves in rows.items():
         result.update(_aggregate(torch.stack(curves), m))
     metric = "normalized_return" if "normalized_return" in rows else "sampled_undiscounted_return"
@@ -294,7 +298,7 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / f"{opts['name']}.json", result, indent=2)
     plot_adaptation_curves({f"{algo.name} from {init}": result}, out / f"{opts['name']}.png", K=K,
-                           title=f"adaptation on {opts['goals']} tasks ({len(goals)})", metric=metric)
+                           title=f"adaptation on {opts['goals']} tasks ({len(tasks)})", metric=metric)
     curve = result[f"{metric}_mean"]
     at_k = (f"{curve[K]:.3f} at k=K={K}, {curve[-1]:.3f} at k={max_steps}" if max_steps >= K else
             f"{curve[-1]:.3f} at k={max_steps} (eval.max_steps is below the K={K} steps of training)")

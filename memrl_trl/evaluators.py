@@ -206,7 +206,8 @@ class ExactEvaluator(_Evaluator):
 
     Args:
         env: the evaluation env; its ``exact_model(gamma)`` gives the tabular model (the grid's
-            :class:`~memrl_trl.exact.TabularGrid`).
+            :class:`~memrl_trl.exact.TabularGrid`), which takes the task TensorDicts as they are (any fields; the
+            model reads its own), so the evaluator never names a family's task fields.
         policy: the policy whose parameters are swapped in.
         gamma: discount γ.
         repeats: R, independent adaptation draws per evaluation (their mean is reported).
@@ -239,12 +240,12 @@ class ExactEvaluator(_Evaluator):
 
     def _returns(self, params: TensorDictBase, tasks: TensorDictBase) -> torch.Tensor:
         with torch.no_grad():
-            return self.tabular.expected_return(self.tabular.policy_probs(self.policy, params), tasks["goal"])
+            return self.tabular.expected_return(self.tabular.policy_probs(self.policy, params), tasks)
 
     def __call__(self, algo, sampler, tasks, iteration: int = 0, steps: int | None = None,
                  repeats: int | None = None) -> dict:
         with torch.no_grad():
-            self._j_star = self.tabular.optimal_return(tasks["goal"])
+            self._j_star = self.tabular.optimal_return(tasks)
             self._j_meta = self._returns(algo.w.data, tasks)
         return super().__call__(algo, sampler, tasks, iteration, steps, repeats)
 
@@ -256,7 +257,7 @@ class ExactEvaluator(_Evaluator):
         theta = result.theta if k == K else curve_points(points, K)[k]
         with torch.no_grad():
             probs = self.tabular.policy_probs(self.policy, theta)
-            out = {"adapted_return": self.tabular.expected_return(probs, tasks["goal"]),
+            out = {"adapted_return": self.tabular.expected_return(probs, tasks),
                    "sampled_adapted_return": torch.stack([sampled_return(sampler.sample(theta), self.gamma)
                                                           for _ in range(self.batches)]).mean(0),
                    "inner_steps": result.steps.clamp_max(k).float()}

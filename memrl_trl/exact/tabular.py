@@ -11,7 +11,9 @@ operation is differentiable, ``torch.autograd`` gives the exact ∇J_i(θ). Fini
 the optimal value J*_i, used to normalise returns (normalized return = J_i(θ) / J*_i).
 
 All functions take any leading batch of tasks: ``probs`` is ``[*T, S, A]`` (stationary) or ``[*T, H, S, A]``
-(one policy per time step) and ``goals`` is ``[*T, 2]``.
+(one policy per time step) and ``goals`` is ``[*T, 2]``, or the task TensorDict ``[*T]`` itself (its ``"goal"``
+field), which is how the evaluators pass tasks: they never name a family's fields
+(:class:`~memrl_trl.envs.family.TabularModel`).
 """
 
 from __future__ import annotations
@@ -76,9 +78,14 @@ class TabularGrid:
         c = coords.round().long() + self.size
         return c[..., 0] * (2 * self.size + 1) + c[..., 1]
 
-    def rewards(self, goals: torch.Tensor) -> torch.Tensor:
-        """r_i(s, a) = exp(-‖f(s, a) - goal_i‖₁) for goals ``[*T, 2]``: ``[*T, S, A]``."""
-        g = torch.as_tensor(goals, dtype=torch.float32).to(self.next_coords.device)
+    @staticmethod
+    def goals_of(tasks: TensorDictBase | torch.Tensor) -> torch.Tensor:
+        """The goals ``[*T, 2]`` of a task TensorDict ``[*T]`` (its ``"goal"`` field), or ``tasks`` as they are."""
+        return tasks.get("goal") if isinstance(tasks, TensorDictBase) else tasks
+
+    def rewards(self, goals: torch.Tensor | TensorDictBase) -> torch.Tensor:
+        """r_i(s, a) = exp(-‖f(s, a) - goal_i‖₁) for goals ``[*T, 2]`` (or tasks ``[*T]``): ``[*T, S, A]``."""
+        g = torch.as_tensor(self.goals_of(goals), dtype=torch.float32).to(self.next_coords.device)
         return torch.exp(-(self.next_coords - g[..., None, None, :]).abs().sum(-1))
 
     def policy_probs(self, actor, params: TensorDictBase | None = None) -> torch.Tensor:
@@ -109,13 +116,13 @@ class TabularGrid:
             yield h, d, joint
             d = torch.zeros_like(d).index_add_(-1, flat_next, joint.reshape(*batch, -1))
 
-    def expected_return(self, probs: torch.Tensor, goals: torch.Tensor,
+    def expected_return(self, probs: torch.Tensor, goals: torch.Tensor | TensorDictBase,
                         time_dependent: bool = False) -> torch.Tensor:
         """Exact J_i = E[Σ_{h<H} γ^h r_i(s_h, a_h)], differentiable in ``probs``: shape ``[*T]``.
 
         Args:
             probs: π(a|s), ``[*T, S, A]``; or ``[*T, H, S, A]`` with ``time_dependent=True``.
-            goals: ``[*T, 2]`` (broadcast against the leading dims of ``probs``).
+            goals: ``[*T, 2]`` (broadcast against the leading dims of ``probs``), or tasks ``[*T]``.
         """
         rew = self.rewards(goals)
         batch = torch.broadcast_shapes(probs.shape[:-3] if time_dependent else probs.shape[:-2], rew.shape[:-2])
@@ -134,7 +141,7 @@ class TabularGrid:
             occ = occ + self.discounts[h] * d
         return occ
 
-    def value_iteration(self, goals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def value_iteration(self, goals: torch.Tensor | TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """Finite-horizon value iteration V_h(s) = max_a r(s,a) + γ V_{h+1}(f(s,a)), V_H = 0.
 
         Returns:
@@ -151,8 +158,8 @@ class TabularGrid:
         greedy = torch.stack(greedy[::-1], dim=-2)                          # [*T, H, S], h = 0 first
         return (V * self.start_dist).sum(-1), greedy
 
-    def optimal_return(self, goals: torch.Tensor) -> torch.Tensor:
-        """J*_i for goals ``[*T, 2]``."""
+    def optimal_return(self, goals: torch.Tensor | TensorDictBase) -> torch.Tensor:
+        """J*_i for goals ``[*T, 2]`` (or tasks ``[*T]``)."""
         return self.value_iteration(goals)[0]
 
     def greedy_path(self, probs: torch.Tensor, start=None) -> torch.Tensor:

@@ -155,3 +155,15 @@ def test_occupancy_of_two_steps_by_hand():
     for a, move in enumerate(ACTIONS):                       # γ d_1: π(a|centre) on f(centre, a)
         expected[grid.index(move)] += 0.5 * probs[centre, a]
     torch.testing.assert_close(grid.occupancy(probs), expected)
+
+
+def test_the_model_takes_task_tensordicts_as_the_evaluators_pass_them():
+    """The evaluators hand the model the task TensorDict itself (they never name a family's fields)."""
+    from tensordict import TensorDict
+
+    tab = TabularGrid(size=2, horizon=4, gamma=0.9)
+    goals = torch.tensor([[1.0, 1.0], [-2.0, 0.0]])
+    tasks = TensorDict(goal=goals, batch_size=[2])
+    probs = torch.full((2, tab.num_states, 5), 0.2)
+    assert torch.equal(tab.optimal_return(tasks), tab.optimal_return(goals))
+    assert torch.equal(tab.expected_return(probs, tasks), tab.expected_return(probs, goals))
