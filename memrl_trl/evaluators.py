@@ -35,7 +35,7 @@ import math
 import torch
 from tensordict import TensorDictBase
 
-from memrl_trl.envs.family import flat_task_fields, random_generators
+from memrl_trl.envs.family import SupportsExactModel, SupportsFigures, flat_task_fields, random_generators
 from memrl_trl.objectives.policy_gradient import sampled_return, valid_mask
 from memrl_trl.stats import mean_ci95, t975
 
@@ -206,7 +206,8 @@ class ExactEvaluator(_Evaluator):
 
     Args:
         env: the evaluation env; its ``exact_model(gamma)`` gives the tabular model (the grid's
-            :class:`~memrl_trl.exact.TabularGrid`).
+            :class:`~memrl_trl.exact.TabularGrid`), which takes the task TensorDicts as they are (any fields; the
+            model reads its own), so the evaluator never names a family's task fields.
         policy: the policy whose parameters are swapped in.
         gamma: discount γ.
         repeats: R, independent adaptation draws per evaluation (their mean is reported).
@@ -232,20 +233,19 @@ class ExactEvaluator(_Evaluator):
                  episodes: int | None = None, adapted_step: int | None = None):
         super().__init__(env, policy, gamma, repeats, seed, curve, adapted_step)
         self.batches = _batches(env, episodes)
-        model = getattr(env, "exact_model", None)
-        if not callable(model):
+        if not isinstance(env, SupportsExactModel):
             raise ValueError(f"evaluator=exact needs a tabular task family (an env with exact_model(gamma)); "
                              f"{type(env).__name__} has none. Use evaluator=sampled.")
-        self.tabular = model(self.gamma)
+        self.tabular = env.exact_model(self.gamma)
 
     def _returns(self, params: TensorDictBase, tasks: TensorDictBase) -> torch.Tensor:
         with torch.no_grad():
-            return self.tabular.expected_return(self.tabular.policy_probs(self.policy, params), tasks["goal"])
+            return self.tabular.expected_return(self.tabular.policy_probs(self.policy, params), tasks)
 
     def __call__(self, algo, sampler, tasks, iteration: int = 0, steps: int | None = None,
                  repeats: int | None = None) -> dict:
         with torch.no_grad():
-            self._j_star = self.tabular.optimal_return(tasks["goal"])
+            self._j_star = self.tabular.optimal_return(tasks)
             self._j_meta = self._returns(algo.w.data, tasks)
         return super().__call__(algo, sampler, tasks, iteration, steps, repeats)
 
@@ -257,7 +257,7 @@ class ExactEvaluator(_Evaluator):
         theta = result.theta if k == K else curve_points(points, K)[k]
         with torch.no_grad():
             probs = self.tabular.policy_probs(self.policy, theta)
-            out = {"adapted_return": self.tabular.expected_return(probs, tasks["goal"]),
+            out = {"adapted_return": self.tabular.expected_return(probs, tasks),
                    "sampled_adapted_return": torch.stack([sampled_return(sampler.sample(theta), self.gamma)
                                                           for _ in range(self.batches)]).mean(0),
                    "inner_steps": result.steps.clamp_max(k).float()}
@@ -341,7 +341,7 @@ class SampledEvaluator(_Evaluator):
                  curve: bool = True, adapted_step: int | None = None):
         super().__init__(env, policy, gamma, repeats, seed, curve, adapted_step)
         self.batches = _batches(env, episodes)
-        self.keep = int(getattr(env, "figure_trajectories", 0) or 0)
+        self.keep = int(env.figure_trajectories or 0) if isinstance(env, SupportsFigures) else 0
 
     def _score(self, sampler, params: TensorDictBase) -> tuple[dict, TensorDictBase]:
         """Per-episode returns ``[N, episodes]`` of each metric at ``params``, and the first batch."""

@@ -28,12 +28,10 @@ from torchrl.envs import EnvBase
 
 from memrl_trl import streams as task_streams
 from memrl_trl.envs.family import as_tasks
+from memrl_trl.envs.grid_actions import ACTION_NAMES, ACTIONS
 
 __all__ = ["ACTIONS", "ACTION_NAMES", "GridNavigationEnv", "check_goals"]
 
-#: Moves in the paper's order: pause, up, down, right, left (x is the first coordinate).
-ACTIONS = torch.tensor([[0, 0], [0, 1], [0, -1], [1, 0], [-1, 0]], dtype=torch.float32)
-ACTION_NAMES = ("pause", "up", "down", "right", "left")
 
 
 def check_goals(goals: torch.Tensor, size: int, name: str = "goals") -> torch.Tensor:
@@ -165,15 +163,20 @@ class GridNavigationEnv(EnvBase):
 
         return TabularGrid.from_env(self, gamma=gamma)
 
+    #: episodes per task the sampled evaluator keeps for :meth:`plot_run`: none, its panels need the exact paths
+    figure_trajectories = 0
+
     def plot_run(self, history: list[dict], figures: Path) -> None:
         """The paper's Figure 1 panels: greedy adapted paths at the first and last evaluation, and per-task
-        reward curves (``navigation.png``, ``reward_curves.png``; needs the exact evaluator's paths)."""
-        from memrl_trl.plotting import plot_navigation, plot_reward_curves
+        reward curves (``navigation.png``, ``reward_curves.png``; needs the exact evaluator's paths).
 
-        if "paths" not in history[0]:
-            return
-        plot_navigation(history[0], history[-1], self.size, figures / "navigation.png")
-        plot_reward_curves(history, figures / "reward_curves.png")
+        A thin hook: the figures are in :mod:`memrl_trl.envs.plots.grid`, imported here so that importing the env
+        never imports matplotlib. The hook stays on the env because the env is all the trainer knows of a family
+        (:class:`~memrl_trl.envs.family.SupportsFigures`) and it holds what the figures need besides the history
+        (the grid's ``size``)."""
+        from memrl_trl.envs.plots.grid import plot_run
+
+        plot_run(history, figures, self.size)
 
     # ---- EnvBase hooks --------------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
