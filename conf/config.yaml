@@ -12,12 +12,20 @@ defaults:
   - estimator: paper     # the policy-gradient estimator every algorithm of the run shares (eq. 8-9)
   - evaluator: exact
   - logger: csv
+  - regime: none         # which presets' algorithms share values (regime/<regime>.yaml); a preset picks it
   - _self_
   - experiment: tuned     # the recommended grid preset; experiment=paper is the paper's literal values, which are
                           # also the groups' default options above (experiment=none: those options alone)
-  - optional per_algo@_global_: ${experiment}/${algo}   # a preset's values for one algorithm (per_algo/<preset>/)
-  - optional per_algo_inner@inner: ${experiment}/${inner}/${algo}   # and its inner solver, for the preset's own
-                          # inner option only (per_algo_inner/<preset>/<inner>/<algo>.yaml)
+  # Values that belong to one algorithm, e.g. MEMRL's K under the peers' one-step inner option. Picked here, after
+  # every group, because a defaults list can name ${algo} only once all choices are known (Hydra 1.3 resolves these
+  # interpolations last, in the primary config only). <algo>.yaml holds algo/estimator values, whatever the inner
+  # solver; <inner>_<algo>.yaml holds inner values and applies only under that inner option, so an explicit
+  # inner=sgd takes sgd.yaml's values and inner.steps=N wins over all of them. Regime first, then a preset's own
+  # differences; each lookup is a group@package Hydra allows once, hence two groups (regime/, per_algo/).
+  - optional regime@_global_: ${regime}/${algo}
+  - optional regime@inner: ${regime}/${inner}_${algo}
+  - optional per_algo@_global_: ${experiment}/${algo}
+  - optional per_algo@inner: ${experiment}/${inner}_${algo}
 
 seed: 0
 gamma: 0.99                # discount γ of every task's return J_i

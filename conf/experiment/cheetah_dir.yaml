@@ -12,7 +12,8 @@ defaults:
   - override /tasks: direction
   - override /policy: gaussian_mlp
   - override /evaluator: sampled
-  - override /inner: peers     # K = 1 plain step of 0.1 (MEMRL and Reptile: per_algo_inner/)
+  - override /inner: peers     # K = 1 plain step of 0.1 (MEMRL and Reptile: more, regime/peers/)
+  - override /regime: peers    # the values its algorithms share with the other peers' benchmarks
 
 gamma: 0.99
 iterations: 300            # MEMRL's meta-iterations (K = 3 batches of 10k transitions each, plus one

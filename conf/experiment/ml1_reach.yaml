@@ -10,7 +10,8 @@ defaults:
   - override /tasks: metaworld_ml1
   - override /policy: gaussian_mlp
   - override /evaluator: sampled
-  - override /inner: peers     # K = 1 plain step of 0.1 (MEMRL and Reptile: per_algo_inner/)
+  - override /inner: peers     # K = 1 plain step of 0.1 (MEMRL and Reptile: more, regime/peers/)
+  - override /regime: peers    # the values its algorithms share with the other peers' benchmarks
 
 gamma: 0.99
 iterations: 60

@@ -16,7 +16,8 @@ defaults:
   - override /policy: gaussian_mlp
   - override /evaluator: sampled
   - override /estimator: peers
-  - override /inner: peers     # K = 1 plain step of 0.1 (MEMRL and Reptile: per_algo_inner/)
+  - override /inner: peers     # K = 1 plain step of 0.1 (MEMRL and Reptile: more, regime/peers/)
+  - override /regime: peers    # the values its algorithms share with the other peers' benchmarks
 
 gamma: 0.99
 iterations: null           # set by the budget (a fixed count: iterations=N transitions=null)

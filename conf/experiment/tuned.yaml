@@ -14,6 +14,7 @@ defaults:
   - override /policy: mlp_wide
   - override /algo: memrl_tuned
   - override /estimator: tuned
+  - override /regime: tuned    # MAML's plain inner steps (regime/tuned/)
 
 iterations: 200             # T: from the uniform start 120 left the hardest goal below 0.95 (0.905-0.960)
 eval_interval: 20

@@ -1,3 +1,0 @@
-# memrl with experiment=cheetah_vel's inner option (inner=peers); another inner= takes that option's values.
-steps: 3       # K = 3: with K = 1 plain ascent, step 8 is the multitask gradient, so meta-learning needs K >= 2
-beta: 0.1      # the peers' inner step size
