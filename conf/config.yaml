@@ -26,6 +26,7 @@ defaults:
   - optional regime@inner: ${regime}/${inner}_${algo}
   - optional per_algo@_global_: ${experiment}/${algo}
   - optional per_algo@inner: ${experiment}/${inner}_${algo}
+  - override hydra/help: memrl   # `train.py --help`: the groups and their options, with examples
 
 seed: 0
 gamma: 0.99                # discount γ of every task's return J_i

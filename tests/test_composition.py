@@ -89,10 +89,90 @@ def test_a_preset_changes_only_what_it_names():
 
 
 def test_a_family_preset_keeps_its_per_algorithm_inner_only_for_its_own_inner_option():
-    assert raw("experiment=point_nav", "algo=memrl").inner.steps == 2        # per_algo_inner/point_nav/peers/memrl
+    assert raw("experiment=point_nav", "algo=memrl").inner.steps == 2        # per_algo/point_nav/peers_memrl
+    assert raw("experiment=cheetah_vel", "algo=reptile").inner.steps == 3    # regime/peers/peers_reptile
+    assert raw("experiment=ml1_reach", "algo=reptile").inner.steps == 2      # per_algo/ml1_reach/peers_reptile
     assert raw("experiment=point_nav", "algo=maml").inner.steps == 1         # inner/peers.yaml
-    adam = raw("experiment=point_nav", "algo=memrl", "inner=adam").inner
-    assert (adam.steps, adam.beta) == (option("inner", "adam")["steps"], option("inner", "adam")["beta"])
+    for name in ("adam", "sgd"):
+        inner = raw("experiment=point_nav", "algo=memrl", f"inner={name}").inner
+        assert {k: inner[k] for k in option("inner", name)} == option("inner", name)
+    # naming the preset's own inner option changes nothing: the specialisation belongs to that option
+    assert raw("experiment=point_nav", "algo=memrl", "inner=peers") == raw("experiment=point_nav", "algo=memrl")
+
+
+@pytest.mark.parametrize("overrides", [["experiment=point_nav", "algo=memrl"], ["experiment=ml1_reach", "algo=reptile"],
+                                       ["experiment=tuned", "algo=maml"]])
+def test_a_value_override_wins_over_the_per_algorithm_values(overrides):
+    inner = raw(*overrides, "inner.steps=5", "inner.beta=0.03").inner
+    assert (inner.steps, inner.beta) == (5, 0.03)
+    assert raw("experiment=point_nav", "algo=memrl", "algo.lam=0.5").algo.lam == 0.5
+
+
+@pytest.mark.parametrize("preset", ["tuned", "plain_step", "tuned_sweep"])
+def test_maml_takes_plain_inner_steps_on_the_adam_inner_grid_presets(preset):
+    """MAML differentiates through plain steps and refuses an entropy bonus: on the presets whose inner solver is
+    Adam (inner/tuned.yaml) it gets the paper's plain solver and no bonus; the other algorithms keep the preset's."""
+    cfg = raw(f"experiment={preset}", "algo=maml")
+    sgd = option("inner", "sgd")
+    assert {k: cfg.inner[k] for k in sgd} == sgd and cfg.estimator.entropy_coeff == 0.0
+    tuned = raw(f"experiment={preset}")
+    assert cfg.estimator.baseline == tuned.estimator.baseline and cfg.policy == tuned.policy
+    assert raw(f"experiment={preset}", "algo=fomaml").inner == tuned.inner
+    assert raw(f"experiment={preset}", "algo=maml", "inner=adam").inner.optimizer is not None   # explicit: refused
+
+
+def test_maml_on_the_default_preset_builds():
+    from hydra.utils import instantiate
+
+    from memrl_trl.meta import MAML
+    from memrl_trl.trainer import build
+
+    cfg = raw("algo=maml", "iterations=1", "env.num_trajectories=2", "policy.hidden=8", "logger=none")
+    parts = build(cfg)
+    try:
+        assert isinstance(parts.algo, MAML) and parts.algo.inner.optimizer is None
+    finally:
+        parts.close()
+    assert callable(instantiate(cfg.algo))
+
+
+def _leaves(node, path=()):
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _leaves(v, (*path, k))
+    else:
+        yield path, node
+
+
+def _values(path):
+    values = yaml.safe_load(path.read_text()) or {}
+    values.pop("defaults", None)
+    return dict(_leaves(values))
+
+
+def test_each_per_algorithm_value_is_stated_once():
+    """A value that the presets of a regime share lives in regime/<regime>/<file>.yaml once (no two regimes' files
+    for an algorithm state the same value), and a preset's per_algo/<preset>/<file>.yaml states only where it
+    differs from its regime's."""
+    seen = {}
+    for path in sorted(CONF.glob("regime/*/*.yaml")):
+        for key, value in _values(path).items():
+            entry = (path.stem, key, repr(value))
+            assert entry not in seen, f"{path.relative_to(CONF)} repeats {seen[entry]}: {key} = {value!r}"
+            seen[entry] = path.relative_to(CONF)
+    for path in sorted(CONF.glob("per_algo/*/*.yaml")):
+        preset = path.parent.name
+        regime = yaml.safe_load((CONF / "experiment" / f"{preset}.yaml").read_text())["defaults"]
+        (regime,) = [d["override /regime"] for d in regime if isinstance(d, dict) and "override /regime" in d]
+        shared = CONF / "regime" / regime / path.name
+        shared = _values(shared) if shared.exists() else {}
+        for key, value in _values(path).items():
+            assert shared.get(key, object()) != value, f"{path.relative_to(CONF)} restates its regime's {key}"
+
+
+def test_the_conf_tree_is_at_most_three_levels_deep():
+    depths = {p.relative_to(CONF): len(p.relative_to(CONF).parts) for p in CONF.rglob("*.yaml")}
+    assert max(depths.values()) <= 3, {p: d for p, d in depths.items() if d > 3}
 
 
 def test_plain_step_is_tuned_with_algorithm_1s_step_8_as_written():

@@ -37,8 +37,8 @@ FAMILY = {
 def test_every_config_composes_and_builds(group, option):
     if group == "experiment" and option.endswith("_sweep"):
         pytest.skip("sweep configs are exercised by -m runs")
-    if group in ("per_algo", "per_algo_inner"):
-        pytest.skip("per-algorithm preset values are composed by their experiment (test_presets.py)")
+    if group in ("per_algo", "regime"):
+        pytest.skip("a preset picks its regime and the algorithm its values (test_composition.py)")
     cfg = compose_cfg([f"{group}={option}", *FAMILY.get((group, option), [])])
     OmegaConf.to_container(cfg, resolve=True)           # every interpolation resolves
     if group == "logger":
@@ -63,3 +63,18 @@ def test_experiment_paper_is_the_papers_literal_values():
 def test_command_line_overrides_win_over_the_preset():
     cfg = compose_cfg(["algo.lam=0.5", "inner.steps=3"])
     assert cfg.algo.lam == 0.5 and cfg.inner.steps == 3
+
+
+def test_help_lists_every_group_with_its_options():
+    import subprocess
+    import sys
+
+    from tests.helpers import ROOT
+
+    out = subprocess.run([sys.executable, "train.py", "--help"], cwd=ROOT, capture_output=True, text=True,
+                         check=True, timeout=120).stdout
+    lines = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line and " " not in line.split(": ")[0])
+    for group, options in GROUPS.items():
+        if options and group != "hydra":
+            assert lines[group].split(", ") == options, group
+    assert "python train.py -m algo=memrl,maml,fomaml,reptile" in out
