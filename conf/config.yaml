@@ -44,7 +44,7 @@ exact: false               # true: inner and outer gradients from the exact DP o
                            # instead of sampled trajectories, to compare algorithms free of sampling noise
 device: cpu                # cpu or cuda[:i]: env, policy, batches and inner updates all live there
 sampler_backend: collector # collector (TorchRL Collector) or direct: the same batches from the same seeds,
-                           # without the per-step TensorDict machinery (~2x faster per meta-iteration at D=10)
+                           # without the per-step TensorDict machinery (benchmarks/results/throughput.md)
 num_threads: 1             # torch.set_num_threads: the paper-size nets gain nothing from a second thread,
                            # which stalls whenever the other core is busy (benchmarks/results/throughput.md);
                            # null keeps torch's default

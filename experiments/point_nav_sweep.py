@@ -9,7 +9,7 @@ Every setting trains with seed 100 (not one of the headline's seeds 0-2), and th
 scored by the undiscounted return after one adaptation step on 20 episodes on 40 validation goals drawn from the
 training distribution with ``tasks.split_seed=1`` (the headline's 100 held-out goals come from ``split_seed=0``;
 neither set is ever trained on), and each setting by its mean over seeds. The best of the settings with the most
-seeds goes into ``conf/per_algo/point_nav/memrl.yaml`` and ``conf/per_algo_inner/point_nav/peers/memrl.yaml``.
+seeds goes into ``conf/per_algo/point_nav/memrl.yaml`` and ``conf/per_algo/point_nav/peers_memrl.yaml``.
 
 Writes ``<out>/point_nav_sweep.json`` and ``point_nav_sweep_table.md`` (default ``docs/results``); runs live in
 ``outputs/experiments/point_nav_sweep[_quick]/``.

@@ -11,7 +11,8 @@ of the texts, the default ``--algos``, the ``--quick`` sizes, which targets are 
 Protocol:
 
 1. Meta-training. For each seed and algorithm, ``python train.py experiment=<preset> algo=<a> seed=<s>`` (the
-   preset's values for that algorithm come from ``conf/per_algo/<preset>/<a>.yaml``). Budgets are equal in
+   preset's values for that algorithm come from its regime, ``conf/regime/<regime>/<a>.yaml``, and
+   ``conf/per_algo/<preset>/``). Budgets are equal in
    sampled transitions: MEMRL's T meta-iterations (the preset's ``iterations``, or ``--iterations``) times the
    batches of B·D·H transitions one of its meta-iterations draws set the budget; an algorithm that draws c
    batches per meta-iteration (MEMRL and Reptile: K; MAML and FO-MAML: K + 1; multitask: 1; K is that

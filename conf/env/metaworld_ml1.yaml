@@ -3,8 +3,8 @@
 # its per-step success flag (the sampled evaluator reports the share of episodes that succeed). Tasks are
 # task_id 0-49 (train) and 50-99 (test): use tasks=metaworld_ml1. All B·D sub-envs step in one process; num_tasks
 # and seed are filled in by the trainer. Needs the optional Meta-World package (pip install "memrl-trl[metaworld]")
-# and sampler_backend=collector. Each sub-env holds its own MuJoCo model (~20 MB and 0.15-0.4 s to build on a
-# 2-core CPU): B·D = 100 sub-envs take ~2 GB.
+# and sampler_backend=collector. Each sub-env holds its own MuJoCo model, so memory and build time grow with B·D
+# (docs/task_families.md).
 _target_: memrl_trl.envs.metaworld.MetaWorldML1Env
 _partial_: true
 env_name: reach-v3     # the skill: reach-v3 (the easiest), push-v3, pick-place-v3, ... (any Meta-World v3 name)

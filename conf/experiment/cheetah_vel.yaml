@@ -10,7 +10,7 @@
 #   python train.py experiment=cheetah_vel algo=maml_trpo    # the peers' MAML-TRPO
 # The peers' sizes are one override away (500 meta-batches of 2 x 40 x 20 x 100 transitions):
 #   python train.py experiment=cheetah_vel algo.meta_batch_size=40 env.num_trajectories=20 transitions=80000000
-# Values that belong to one algorithm are in per_algo/cheetah_vel/<algo>.yaml. Results: docs/results/cheetah_vel.md.
+# Values that belong to one algorithm are the peers regime's (regime/peers/<algo>.yaml). Results: docs/results/cheetah_vel.md.
 defaults:
   - override /env: half_cheetah_vel
   - override /tasks: half_cheetah_vel

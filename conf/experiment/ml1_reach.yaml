@@ -1,10 +1,10 @@
 # @package _global_
-# Meta-World ML1 reach-v3 (Yu et al. 2019), reduced to train in about 12 minutes on a 2-core CPU: 5 of the 50
+# Meta-World ML1 reach-v3 (Yu et al. 2019), reduced to a run on a 2-core CPU (docs/results/README.md): 5 of the 50
 # training tasks x 10 trajectories x H = 100 per batch, K = 2 inner steps, evaluated on 5 of the 50 held-out test
 # tasks by return and success rate. Meta-World's episodes last up to 500 steps (max_path_length) and its
-# published ML1 runs sample orders of magnitude more. The simulator dominates (Meta-World's Python step, about
-# 1.1-1.9k transitions/s here, see docs/results/README.md), so sizes are small.
-# Values that belong to one algorithm are in per_algo/ml1_reach/<algo>.yaml.
+# published ML1 runs sample orders of magnitude more. The simulator dominates (Meta-World's Python step, one
+# sub-env at a time; its throughput: docs/results/README.md), so sizes are small.
+# Values that belong to one algorithm are the peers regime's (regime/peers/) but for K (per_algo/ml1_reach/).
 defaults:
   - override /env: metaworld_ml1
   - override /tasks: metaworld_ml1

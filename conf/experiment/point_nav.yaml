@@ -8,8 +8,9 @@
 # 20 episodes (evaluator.adapted_step=1), whatever the method's own K (the curve has every k).
 #   python train.py experiment=point_nav                   # MEMRL (K = 2, β = 0.25, λ = 2, Adam 0.003)
 #   python train.py experiment=point_nav algo=maml_trpo    # the peers' MAML-TRPO
-# Values that belong to one algorithm are in per_algo/point_nav/<algo>.yaml (MEMRL's from the sweep of
-# experiments/point_nav_sweep.py, scored on training goals only). Results: docs/results/point_nav.md.
+# Values that belong to one algorithm are the peers regime's (regime/peers/), but for MEMRL's λ, K and β
+# (per_algo/point_nav/, from the sweep of experiments/point_nav_sweep.py, scored on training goals only).
+# Results: docs/results/point_nav.md.
 defaults:
   - override /env: point_navigation
   - override /tasks: point_navigation

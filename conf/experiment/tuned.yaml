@@ -16,7 +16,7 @@ defaults:
   - override /estimator: tuned
   - override /regime: tuned    # MAML's plain inner steps (regime/tuned/)
 
-iterations: 200             # T: from the uniform start 120 left the hardest goal below 0.95 (0.905-0.960)
+iterations: 200             # T: long enough for every goal to reach 0.95 from the uniform start (docs/results/grid.md)
 eval_interval: 20
 sampler_backend: direct     # the same batches as TorchRL's Collector from the same seeds, without its per-step cost
 env:
