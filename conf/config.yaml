@@ -16,12 +16,14 @@ defaults:
   - _self_
   - experiment: tuned     # the recommended grid preset; experiment=paper is the paper's literal values, which are
                           # also the groups' default options above (experiment=none: those options alone)
-  # Values that belong to one algorithm, e.g. MEMRL's K under the peers' one-step inner option. Picked here, after
-  # every group, because a defaults list can name ${algo} only once all choices are known (Hydra 1.3 resolves these
-  # interpolations last, in the primary config only). <algo>.yaml holds algo/estimator values, whatever the inner
-  # solver; <inner>_<algo>.yaml holds inner values and applies only under that inner option, so an explicit
-  # inner=sgd takes sgd.yaml's values and inner.steps=N wins over all of them. Regime first, then a preset's own
-  # differences; each lookup is a group@package Hydra allows once, hence two groups (regime/, per_algo/).
+  # Values that belong to one algorithm within a preset, e.g. MEMRL's K under the peers' one-step inner option.
+  # Looked up here rather than as regime-specific algo options: `algo=maml` must keep naming conf/algo/maml.yaml on
+  # every preset, and only this list, the primary one, knows ${algo} and ${inner} once the command line and the
+  # preset have chosen (in a preset's own defaults list they are not known yet). <algo>.yaml holds algo/estimator
+  # values, whatever the inner solver; <inner>_<algo>.yaml holds inner values and applies only under that inner
+  # option, so an explicit inner=sgd takes sgd.yaml's values, and inner.steps=N wins over all of them. The regime's
+  # values first (shared by its presets), then a preset's own differences; Hydra takes each group@package once,
+  # hence two groups, regime/ and per_algo/, each one level of <regime or preset>/<file>.yaml.
   - optional regime@_global_: ${regime}/${algo}
   - optional regime@inner: ${regime}/${inner}_${algo}
   - optional per_algo@_global_: ${experiment}/${algo}
