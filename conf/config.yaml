@@ -12,12 +12,23 @@ defaults:
   - estimator: paper     # the policy-gradient estimator every algorithm of the run shares (eq. 8-9)
   - evaluator: exact
   - logger: csv
+  - regime: none         # which presets' algorithms share values (regime/<regime>.yaml); a preset picks it
   - _self_
   - experiment: tuned     # the recommended grid preset; experiment=paper is the paper's literal values, which are
                           # also the groups' default options above (experiment=none: those options alone)
-  - optional per_algo@_global_: ${experiment}/${algo}   # a preset's values for one algorithm (per_algo/<preset>/)
-  - optional per_algo_inner@inner: ${experiment}/${inner}/${algo}   # and its inner solver, for the preset's own
-                          # inner option only (per_algo_inner/<preset>/<inner>/<algo>.yaml)
+  # Values that belong to one algorithm within a preset, e.g. MEMRL's K under the peers' one-step inner option.
+  # Looked up here rather than as regime-specific algo options: `algo=maml` must keep naming conf/algo/maml.yaml on
+  # every preset, and only this list, the primary one, knows ${algo} and ${inner} once the command line and the
+  # preset have chosen (in a preset's own defaults list they are not known yet). <algo>.yaml holds algo/estimator
+  # values, whatever the inner solver; <inner>_<algo>.yaml holds inner values and applies only under that inner
+  # option, so an explicit inner=sgd takes sgd.yaml's values, and inner.steps=N wins over all of them. The regime's
+  # values first (shared by its presets), then a preset's own differences; Hydra takes each group@package once,
+  # hence two groups, regime/ and per_algo/, each one level of <regime or preset>/<file>.yaml.
+  - optional regime@_global_: ${regime}/${algo}
+  - optional regime@inner: ${regime}/${inner}_${algo}
+  - optional per_algo@_global_: ${experiment}/${algo}
+  - optional per_algo@inner: ${experiment}/${inner}_${algo}
+  - override hydra/help: memrl   # `train.py --help`: the groups and their options, with examples
 
 seed: 0
 gamma: 0.99                # discount γ of every task's return J_i
@@ -35,7 +46,7 @@ exact: false               # true: inner and outer gradients from the exact DP o
                            # instead of sampled trajectories, to compare algorithms free of sampling noise
 device: cpu                # cpu or cuda[:i]: env, policy, batches and inner updates all live there
 sampler_backend: collector # collector (TorchRL Collector) or direct: the same batches from the same seeds,
-                           # without the per-step TensorDict machinery (~2x faster per meta-iteration at D=10)
+                           # without the per-step TensorDict machinery (benchmarks/results/throughput.md)
 num_threads: 1             # torch.set_num_threads: the paper-size nets gain nothing from a second thread,
                            # which stalls whenever the other core is busy (benchmarks/results/throughput.md);
                            # null keeps torch's default

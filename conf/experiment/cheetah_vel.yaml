@@ -10,14 +10,15 @@
 #   python train.py experiment=cheetah_vel algo=maml_trpo    # the peers' MAML-TRPO
 # The peers' sizes are one override away (500 meta-batches of 2 x 40 x 20 x 100 transitions):
 #   python train.py experiment=cheetah_vel algo.meta_batch_size=40 env.num_trajectories=20 transitions=80000000
-# Values that belong to one algorithm are in per_algo/cheetah_vel/<algo>.yaml. Results: docs/results/cheetah_vel.md.
+# Values that belong to one algorithm are the peers regime's (regime/peers/<algo>.yaml). Results: docs/results/cheetah_vel.md.
 defaults:
   - override /env: half_cheetah_vel
   - override /tasks: half_cheetah_vel
   - override /policy: gaussian_mlp
   - override /evaluator: sampled
   - override /estimator: peers
-  - override /inner: peers     # K = 1 plain step of 0.1 (MEMRL and Reptile: per_algo_inner/)
+  - override /inner: peers     # K = 1 plain step of 0.1 (MEMRL and Reptile: more, regime/peers/)
+  - override /regime: peers    # the values its algorithms share with the other peers' benchmarks
 
 gamma: 0.99
 iterations: null           # set by the budget (a fixed count: iterations=N transitions=null)
