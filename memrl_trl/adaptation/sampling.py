@@ -5,8 +5,8 @@ the same random numbers in the same order, so from the same seeds they return *i
 checks this). ``backend="collector"`` is TorchRL's ``Collector`` — the reference, usable with any env and
 policy. ``backend="direct"`` runs the same env dynamics and the same policy network and distribution on
 plain tensors and builds the TensorDict once per batch; it skips the per-step TensorDict bookkeeping of
-``EnvBase.step``, ``step_mdp`` and ``ProbabilisticActor`` (about 0.25 ms per step on a 2-core CPU, most of
-the time of one meta-iteration at the paper's size; ``benchmarks/throughput.py``).
+``EnvBase.step``, ``step_mdp`` and ``ProbabilisticActor``, which at the paper's small sizes cost more than the
+arithmetic (``benchmarks/throughput.py`` times both).
 
 With ``streams`` (a :class:`~memrl_trl.streams.TaskStreams`, which the trainer always gives its training
 sampler), every batch is drawn inside :func:`memrl_trl.streams.active`: task i's actions and resets come from task

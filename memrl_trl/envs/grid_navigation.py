@@ -244,8 +244,8 @@ class GridNavigationEnv(EnvBase):
 
     def _step_proc_data(self, next_tensordict_out: TensorDictBase) -> TensorDictBase:
         # EnvBase.step post-processes every step: reshape the reward to its spec and add missing done keys.
-        # _step already returns the reward as [*batch, 1] and all three done keys, so that is a no-op here
-        # (≈ 20 µs a step; a test checks the two agree); type checks still run when asked for.
+        # _step already returns the reward as [*batch, 1] and all three done keys, so that is a no-op here, paid
+        # at every step (a test checks the two agree); type checks still run when asked for.
         if self.run_type_checks:
             return super()._step_proc_data(next_tensordict_out)
         return next_tensordict_out
@@ -260,7 +260,7 @@ class GridNavigationEnv(EnvBase):
         truncated = elapsed_steps >= self.horizon
         return TensorDict(
             observation=obs,
-            # the sub-tensordict carries the device too: otherwise the outer constructor converts it (≈10 µs)
+            # the sub-tensordict carries the device too: otherwise the outer constructor converts it at every step
             task=TensorDict(goal=goal, batch_size=tensordict.batch_size, device=self.device),
             elapsed_steps=elapsed_steps,
             reward=reward,

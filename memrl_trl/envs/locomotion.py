@@ -88,9 +88,9 @@ class MujocoTaskEnv(EnvBase):
         simulator: how steps are simulated. ``"gymnasium"``: the vector env's ``step`` (each sub-env's own Python
             ``step``). ``"rollout"``: all B·D sub-envs advance in one call of MuJoCo's C ``rollout`` from their
             physics states, and the observation and reward are computed from the new states on arrays (families
-            that define :meth:`_state_outputs`: the HalfCheetahs; the sampler then makes 2.3-2.6× the
-            transitions/s it makes with gymnasium's Python ``step``, with the same physics: tested, and
-            ``benchmarks/cheetah_sampling.py``). ``"auto"`` (default): ``"rollout"``
+            that define :meth:`_state_outputs`: the HalfCheetahs; the same physics without gymnasium's Python
+            ``step`` per sub-env: tested, and timed by ``benchmarks/cheetah_sampling.py``). ``"auto"`` (default):
+            ``"rollout"``
             where the family supports it. Resets always go through gymnasium (its reset noise and task setting).
             With ``"rollout"`` and no termination (the HalfCheetahs) the env also offers the direct sampler's
             hooks (``transition``, set per instance, and :meth:`advance_reset_rng`): ``sampler_backend=direct``

@@ -2,9 +2,8 @@
 
 π(a|s; θ) of the paper is a softmax over 5 moves. ``torch.distributions.Categorical`` samples it with
 ``torch.multinomial`` and normalises with ``logsumexp``/``softmax``, whose CPU kernels are slow along a
-last dim of size 5 (one thread, a ``[64, 100]`` batch: building the distribution and sampling it takes
-≈ 1.7 ms, against ≈ 0.16 ms here, on torch 2.13's CPU build). :class:`InverseCDFCategorical` is the same
-distribution with
+last dim of size 5, and the sampler builds and samples one at every step. :class:`InverseCDFCategorical` is the
+same distribution with
 
 * normalisation ``log p = l - m - log Σ exp(l - m)`` (m = max l), which is a few elementwise kernels, done
   only when ``logits``/``probs``/``log_prob`` are asked for (sampling does not need it), and
