@@ -161,6 +161,11 @@ class TaskShard:
         return cls(int(total), dist.get_rank(), dist.get_world_size())
 
     def __post_init__(self):
+        total = self.total
+        integral = isinstance(total, int) or (isinstance(total, float) and total.is_integer())
+        if isinstance(total, bool) or not integral or total < 1:
+            raise ValueError(f"algo.meta_batch_size (B) must be an integer >= 1; got {total!r}.")
+        object.__setattr__(self, "total", int(total))
         if self.world_size > self.total:
             raise ValueError(f"algo.meta_batch_size={self.total} tasks cannot be split across {self.world_size} "
                              f"processes (each needs at least one task); run at most {self.total} processes or "

@@ -59,21 +59,24 @@ class MetaAlgorithm:
     w ← w + α · direction, or one step of the ``meta_optimizer`` built by :meth:`init_meta_optimizer`.
 
     The direction is a mean over the meta-batch's tasks, taken by :meth:`task_mean` through ``shard``
-    (:class:`~memrl_trl.distributed.TaskShard`): all B tasks in one process by default; the trainer sets this
-    process's share when the tasks are split across processes, and ``sampler`` then holds only that share.
+    (:class:`~memrl_trl.distributed.TaskShard`): all B tasks in one process by default; the trainer passes this
+    process's share (``shard=``) when the tasks are split across processes, and ``sampler`` then holds only that
+    share.
     """
 
     name = "base"
     #: α, the meta step size of :meth:`apply_direction` (or the meta-optimizer's learning rate)
     alpha: float
 
-    def __init__(self, policy, meta_batch_size: int):
-        if int(meta_batch_size) != meta_batch_size or meta_batch_size < 1:
-            raise ValueError(f"algo.meta_batch_size (B) must be an integer >= 1; got {meta_batch_size!r}.")
+    def __init__(self, policy, meta_batch_size: int, shard: TaskShard | None = None):
+        # B itself is checked once, by TaskShard (and, naming the config key, by check_run_config before a run)
+        self.shard = TaskShard(meta_batch_size) if shard is None else shard
+        if self.shard.total != meta_batch_size:
+            raise ValueError(f"the shard splits a meta-batch of {self.shard.total} tasks, but "
+                             f"algo.meta_batch_size={meta_batch_size!r}; build the shard from the same B.")
         self.policy = policy
-        self.meta_batch_size = int(meta_batch_size)
+        self.meta_batch_size = self.shard.total
         self.meta_optimizer: torch.optim.Optimizer | None = None
-        self.shard = TaskShard(self.meta_batch_size)
 
     @classmethod
     def batches_per_iteration(cls, steps: int) -> int:

@@ -17,6 +17,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent, per_task_norm
+from memrl_trl.distributed import TaskShard
 from memrl_trl.meta.base import MetaAlgorithm, MetaStep, adaptation_metrics
 from memrl_trl.objectives.estimators import Estimator
 
@@ -49,14 +50,17 @@ class PolicyGradientMeta(MetaAlgorithm):
         meta_optimizer: ``None`` for that plain step, or a ``torch.optim`` class / partial taking
             ``(params, lr=alpha)`` that receives -direction as the gradient of w.
         lr_name: the config key of the step size, for error messages (Reptile's is ``epsilon``).
+        shard: this process's share of each meta-batch (:class:`~memrl_trl.distributed.TaskShard`; ``None``:
+            all B tasks, one process).
 
     FO-MAML and multi-task PG take exactly these arguments; MAML and Reptile add checks of their own.
     """
 
     def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
                  estimator: Estimator | None = None,
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, lr_name: str = "alpha"):
-        super().__init__(policy, meta_batch_size)
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, lr_name: str = "alpha",
+                 shard: TaskShard | None = None):
+        super().__init__(policy, meta_batch_size, shard)
         if not alpha > 0:
             raise ValueError(f"algo.{lr_name} (the meta step size) must be > 0; got {alpha!r}.")
         self.estimator = Estimator() if estimator is None else estimator

@@ -26,6 +26,8 @@ class FOMAML(PolicyGradientMeta):
         meta_batch_size: B, tasks per iteration.
         estimator: the policy-gradient estimator's settings (:class:`~memrl_trl.objectives.Estimator`).
         meta_optimizer: ``None`` for the plain step, or a ``torch.optim`` class / partial.
+        shard: this process's share of each meta-batch (:class:`~memrl_trl.distributed.TaskShard`; ``None``:
+            all B tasks, one process).
     """
 
     name = "fomaml"

@@ -52,6 +52,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent, per_task_norm
+from memrl_trl.distributed import TaskShard
 from memrl_trl.meta.common import PolicyGradientMeta, like
 from memrl_trl.objectives.estimators import Estimator
 from memrl_trl.objectives.policy_gradient import (
@@ -164,6 +165,8 @@ class MAML(PolicyGradientMeta):
             the inner step, as pytorch-maml-rl does (its Hessian lacks DiCE's score-function term). GAE
             (``gae_lambda`` < 1) and an entropy bonus are refused with the DiCE surrogate.
         meta_optimizer: ``None`` for w ← w + α ∇_w J, or a ``torch.optim`` class / partial.
+        shard: this process's share of each meta-batch (:class:`~memrl_trl.distributed.TaskShard`; ``None``:
+            all B tasks, one process).
 
     ``adapt`` (evaluation) runs the same K plain-PG steps without keeping the graph.
     """
@@ -172,7 +175,7 @@ class MAML(PolicyGradientMeta):
 
     def __init__(self, policy, inner: ProximalAscent, alpha: float = 0.1, meta_batch_size: int = 2,
                  estimator: Estimator | None = None,
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, shard: TaskShard | None = None):
         estimator = Estimator() if estimator is None else estimator
         if estimator.weights == "discounted" and estimator.gae_lambda != 1.0:
             raise ValueError(f"MAML's DiCE surrogate takes a baseline, not GAE advantages; set "
@@ -186,7 +189,7 @@ class MAML(PolicyGradientMeta):
                 "optimizer: null (use inner=sgd); FO-MAML and Reptile accept any inner optimizer."
             )
         super().__init__(policy, inner, meta_batch_size=meta_batch_size, estimator=estimator, alpha=alpha,
-                         meta_optimizer=meta_optimizer)
+                         meta_optimizer=meta_optimizer, shard=shard)
         self.dice = DiceObjective(self.loss)
 
     def inner_objective(self, source, theta: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:

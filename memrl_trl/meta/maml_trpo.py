@@ -35,6 +35,7 @@ from torch.distributions import kl_divergence
 
 from memrl_trl.adaptation.proximal import ProximalAscent
 from memrl_trl.adaptation.source import SampledSource
+from memrl_trl.distributed import TaskShard
 from memrl_trl.meta.base import MetaStep, adaptation_metrics
 from memrl_trl.meta.common import like, td_norm
 from memrl_trl.meta.maml import MAML
@@ -116,16 +117,18 @@ class MAMLTRPO(MAML):
             is pytorch-maml-rl's).
         max_kl, cg_iters, cg_damping, ls_max_steps, ls_backtrack_ratio: the trust region
             (:class:`~memrl_trl.meta.trust_region.TrustRegion`; the peers' 0.01, 10, 1e-5, 15, 0.8).
+        shard: this process's share of each meta-batch (:class:`~memrl_trl.distributed.TaskShard`; ``None``:
+            all B tasks, one process).
     """
 
     name = "maml_trpo"
 
     def __init__(self, policy, inner: ProximalAscent, meta_batch_size: int = 20, estimator: Estimator | None = None,
                  max_kl: float = 1e-2, cg_iters: int = 10, cg_damping: float = 1e-5, ls_max_steps: int = 15,
-                 ls_backtrack_ratio: float = 0.8):
+                 ls_backtrack_ratio: float = 0.8, shard: TaskShard | None = None):
         self.trust_region = TrustRegion(max_kl, cg_iters, cg_damping, ls_max_steps, ls_backtrack_ratio)
         # alpha is the line search's first step fraction (1); there is no meta-optimizer
-        super().__init__(policy, inner, alpha=1.0, meta_batch_size=meta_batch_size, estimator=estimator)
+        super().__init__(policy, inner, alpha=1.0, meta_batch_size=meta_batch_size, estimator=estimator, shard=shard)
 
     def _post_adaptation(self, valid: TensorDictBase, theta_old: TensorDictBase):
         """The surrogate and the KL of the post-adaptation batch ``valid`` against π_old = π(·; ``theta_old``):

@@ -22,6 +22,7 @@ import torch
 from tensordict import TensorDictBase
 
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
+from memrl_trl.distributed import TaskShard
 from memrl_trl.meta.base import MetaAlgorithm, MetaStep, adaptation_metrics
 from memrl_trl.objectives.estimators import Estimator
 from memrl_trl.objectives.moreau import envelope_gradient
@@ -47,14 +48,16 @@ class MEMRL(MetaAlgorithm):
             the paper's eq. 8-9 with γ = 0.99). An ``entropy_coeff`` > 0 there adds c·Ĥ_i(θ) to the inner objective.
         meta_optimizer: ``None`` for step 8 as written, or a ``torch.optim`` class / partial taking
             ``(params, lr=alpha)`` that receives -mean_i λ(θ̃_i - w) as the gradient of w.
+        shard: this process's share of each meta-batch (:class:`~memrl_trl.distributed.TaskShard`; ``None``:
+            all B tasks, one process).
     """
 
     name = "memrl"
 
     def __init__(self, policy, inner: ProximalAscent, lam: float = 2.0, alpha: float = 0.1,
                  meta_batch_size: int = 2, estimator: Estimator | None = None,
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
-        super().__init__(policy, meta_batch_size)
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, shard: TaskShard | None = None):
+        super().__init__(policy, meta_batch_size, shard)
         if not alpha > 0:
             raise ValueError(f"algo.alpha (the meta step size α) must be > 0; got {alpha!r}.")
         if lam > 0 and alpha * lam > 1:

@@ -16,6 +16,7 @@ from collections.abc import Callable
 import torch
 
 from memrl_trl.adaptation.proximal import ProximalAscent
+from memrl_trl.distributed import TaskShard
 from memrl_trl.meta.base import MetaStep, adaptation_metrics
 from memrl_trl.meta.common import PolicyGradientMeta, td_norm
 from memrl_trl.objectives.estimators import Estimator
@@ -34,18 +35,20 @@ class Reptile(PolicyGradientMeta):
         estimator: the policy-gradient estimator's settings (:class:`~memrl_trl.objectives.Estimator`).
         meta_optimizer: ``None`` for the plain step, or a ``torch.optim`` class / partial with lr ε that
             receives -(mean θ̃ - w) as w's gradient (Nichol et al. also use Adam this way).
+        shard: this process's share of each meta-batch (:class:`~memrl_trl.distributed.TaskShard`; ``None``:
+            all B tasks, one process).
     """
 
     name = "reptile"
 
     def __init__(self, policy, inner: ProximalAscent, epsilon: float = 0.2, meta_batch_size: int = 2,
                  estimator: Estimator | None = None,
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None):
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, shard: TaskShard | None = None):
         if meta_optimizer is None and not 0 < epsilon <= 1:
             raise ValueError(f"algo.epsilon (Reptile's ε) must be in (0, 1] so that w moves towards mean θ̃ "
                              f"without overshooting; got {epsilon!r}.")
         super().__init__(policy, inner, meta_batch_size=meta_batch_size, estimator=estimator, alpha=epsilon,
-                         meta_optimizer=meta_optimizer, lr_name="epsilon")
+                         meta_optimizer=meta_optimizer, lr_name="epsilon", shard=shard)
         self.epsilon = float(epsilon)
 
     def step(self, sampler) -> MetaStep:
