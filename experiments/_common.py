@@ -58,7 +58,7 @@ def _train_one(args: tuple[list[str], str]) -> dict:
 
 def apply_transition_budget(cfg) -> int:
     """The run's iterations: its own, or those its budget of sampled transitions gives its algorithm."""
-    from memrl_trl.trainer import apply_transition_budget as apply
+    from memrl_trl.build import apply_transition_budget as apply
 
     return int(apply(cfg).iterations)
 

@@ -211,7 +211,7 @@ def plan(preset: str, algos: list[str], extra: list[str], T: int | None) -> tupl
     """MEMRL's T and, per algorithm, its settings, batches per iteration, iterations and sampled transitions."""
     memrl_cfg = compose(base_overrides(preset, "memrl", extra))
     if T is None:     # the preset's iterations, or those its budget of transitions gives MEMRL
-        from memrl_trl.trainer import apply_transition_budget
+        from memrl_trl.build import apply_transition_budget
 
         T = int(apply_transition_budget(memrl_cfg).iterations)
     sizes = accepted(preset, COUNT_SIZES)

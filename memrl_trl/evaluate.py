@@ -191,7 +191,7 @@ def load_w(algo, w: TensorDictBase) -> None:
 
 def random_init(cfg: DictConfig, env, seed: int) -> TensorDictBase:
     """A fresh initialisation of the run's policy (``eval.init=random``), drawn from ``seed``."""
-    from memrl_trl.trainer import build_policy
+    from memrl_trl.build import build_policy
 
     return TensorDict.from_module(build_policy(cfg, env, seed)).data
 
@@ -218,7 +218,7 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
     from hydra.utils import instantiate
 
     from memrl_trl.plotting import plot_adaptation_curves
-    from memrl_trl.trainer import build
+    from memrl_trl.build import build
 
     run_overrides, opts = parse_overrides(list(overrides))
     if opts["evaluator"] is not None:

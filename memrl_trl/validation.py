@@ -10,7 +10,8 @@ their own arguments as well (e.g. :class:`~memrl_trl.adaptation.ProximalAscent`)
 name the Hydra key.
 
 :class:`NonFiniteError` is what a diverging run raises: a NaN or an Inf in w, in an inner iterate θ^k or θ̃, in a
-gradient or in a loss. :func:`nonfinite_entries` and :func:`all_finite` find them.
+gradient or in a loss. :func:`nonfinite_entries` and :func:`all_finite` find them; :func:`check_step` and
+:func:`check_evaluation` are the trainer's checks after every meta-step and evaluation.
 """
 
 from __future__ import annotations
@@ -24,8 +25,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from memrl_trl.loggers import check_logger
 
-__all__ = ["ConfigError", "NonFiniteError", "ON_NONFINITE", "all_finite", "check_device", "check_run_config",
-           "describe_nonfinite", "nonfinite_entries"]
+__all__ = ["ConfigError", "NonFiniteError", "ON_NONFINITE", "all_finite", "check_device", "check_evaluation",
+           "check_run_config", "check_step", "describe_nonfinite", "nonfinite_entries"]
 
 #: what ``on_nonfinite`` may be: ``stop`` the run, or ``skip`` the meta-iteration whose step was not finite
 ON_NONFINITE = ("stop", "skip")
@@ -233,3 +234,30 @@ def describe_nonfinite(obj, batch_dims: int = 0, limit: int = 3) -> str:
         return f"values up to |{largest:.3g}|, so large that their norm overflows to Inf"
     more = f", and {len(found) - limit} more" if len(found) > limit else ""
     return "; ".join(found[:limit]) + more
+
+
+def check_step(step, w, post: torch.Tensor, inner_hint: str, meta_hint: str) -> None:
+    """Raise NonFiniteError when a meta-step (a :class:`~memrl_trl.meta.base.MetaStep`) left a NaN or Inf in θ̃, the
+    meta-gradient, w, a metric or ``post`` (the adapted policies' sampled returns), naming the quantity and the
+    likely cause: ``inner_hint`` or ``meta_hint``, the step size to lower."""
+    quantities = [("θ̃ (the adapted parameters)", step.adaptation.theta, inner_hint),
+                  ("the meta-gradient", step.meta_gradient, meta_hint),
+                  ("w (the meta-parameters)", w, meta_hint)]
+    for name, value, hint in quantities:
+        if value is not None and not all_finite(value):
+            raise NonFiniteError(f"{name} is not finite ({describe_nonfinite(value, value.batch_dims)}). "
+                                 f"Likely cause: {hint}.")
+    for key, value in step.metrics.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise NonFiniteError(f"the metric {key} (a loss or a norm) is {value}. Likely cause: {inner_hint}.")
+    if not bool(torch.isfinite(post).all()):
+        raise NonFiniteError(f"the adapted policies' sampled returns are not finite. Likely cause: {inner_hint}.")
+
+
+def check_evaluation(entry: dict, headline: str, hint: str) -> None:
+    """Raise NonFiniteError when an evaluation's ``headline`` metric (its mean or a task's value) is not finite."""
+    values = [entry["mean"].get(headline)] + list(entry.get(headline, []))
+    bad = [v for v in values if isinstance(v, float) and not math.isfinite(v)]
+    if bad:
+        raise NonFiniteError(f"the evaluation's {headline} is not finite ({bad[0]}) although w is. Likely "
+                             f"cause: {hint}.")

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from memrl_trl import trainer
+from memrl_trl.build import apply_transition_budget
 from memrl_trl.modules.gaussian import GaussianPolicyNetwork
 from memrl_trl.validation import ConfigError
 from tests.helpers import compose_cfg
@@ -24,7 +25,7 @@ def test_every_algorithm_samples_the_transition_budget(tmp_path, algo, K, batche
     the transitions the algorithm's steps drew (not the evaluations or the diagnostic batch) is that budget."""
     per_iteration = batches * 2 * 2 * 10
     cfg = compose_cfg([*SMALL, f"algo={algo}", f"inner.steps={K}", f"transitions={3 * per_iteration + 5}"])
-    applied = trainer.apply_transition_budget(cfg)
+    applied = apply_transition_budget(cfg)
     assert (applied.iterations, applied.transitions, cfg.iterations) == (3, None, None)
     summary = trainer.train(cfg, tmp_path)
     assert summary["iterations"] == 3
@@ -33,7 +34,7 @@ def test_every_algorithm_samples_the_transition_budget(tmp_path, algo, K, batche
 
 def test_a_budget_below_one_iteration_is_refused_with_the_fix():
     with pytest.raises(ConfigError, match="less than one meta-iteration"):
-        trainer.apply_transition_budget(compose_cfg([*SMALL, "transitions=10"]))
+        apply_transition_budget(compose_cfg([*SMALL, "transitions=10"]))
     with pytest.raises(ConfigError, match="transitions"):
         trainer.train(compose_cfg([*SMALL, "transitions=-3"]))
     with pytest.raises(ConfigError, match="add transitions=null"):        # iterations=N on a preset with a budget

@@ -23,10 +23,12 @@ from pathlib import Path
 import pytest
 import torch
 
+from memrl_trl import build as build_module
 from memrl_trl import trainer
 from memrl_trl.adaptation.proximal import ProximalAscent
 from memrl_trl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from memrl_trl.evaluate import evaluate_run, parse_overrides
+from memrl_trl.interrupts import RunInterrupted
 from memrl_trl.meta import MEMRL
 from memrl_trl.rundir import write_json
 from memrl_trl.validation import ConfigError, NonFiniteError
@@ -163,7 +165,7 @@ def signal_in_forward(monkeypatch):
     """Send ``count`` real SIGINTs to this process from inside the policy's forward at its ``n``-th call, i.e.
     inside a ``params.to_module(...)`` block (sampling, the policy-gradient loss, the exact model)."""
     def arm(n: int, count: int = 1):
-        build_policy = trainer.build_policy
+        build_policy = build_module.build_policy
         calls = {"n": 0}
 
         def hook(module, args):
@@ -177,7 +179,7 @@ def signal_in_forward(monkeypatch):
             policy.register_forward_pre_hook(hook)
             return policy
 
-        monkeypatch.setattr(trainer, "build_policy", built)
+        monkeypatch.setattr(build_module, "build_policy", built)
     return arm
 
 
@@ -187,7 +189,7 @@ def signal_in_forward(monkeypatch):
 def test_sigint_inside_a_functional_parameter_block_saves(tmp_path, signal_in_forward, exact, count):
     signal_in_forward(n=120, count=count)
     before = signal.getsignal(signal.SIGINT)
-    with pytest.raises(trainer.RunInterrupted) as info:
+    with pytest.raises(RunInterrupted) as info:
         trainer.train(compose_cfg([*TINY, "iterations=50", "eval_interval=100", f"exact={str(exact).lower()}"]),
                       tmp_path)
     assert info.value.exit_code == 130 and isinstance(info.value, KeyboardInterrupt)

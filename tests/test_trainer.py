@@ -178,7 +178,8 @@ def test_build_returns_the_runs_components_and_close_closes_both_samplers():
     try:
         assert [f.name for f in dataclasses.fields(parts)] == [
             "tasks", "eval_tasks", "train_env", "eval_env", "policy", "algo", "evaluator", "train_sampler",
-            "eval_sampler", "task_rng", "shard", "train_streams", "train_trajectories"]
+            "eval_sampler", "task_rng", "shard", "train_streams", "train_trajectories", "hints"]
+        assert parts.algo.shard is parts.shard           # the algorithm is built with the shard, not given it later
         assert parts.algo.policy is parts.policy and parts.eval_env.batch_size[0] == len(parts.eval_tasks) == 3
         with pytest.raises(dataclasses.FrozenInstanceError):
             parts.algo = None
