@@ -37,14 +37,14 @@ import sys
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.checkpoint import load_checkpoint
 from memrl_trl.cli import CONFIG_DIR as CONF_DIR  # the packaged configs in a wheel install
 from memrl_trl.envs.family import as_tasks, flat_task_fields
-from memrl_trl.evaluators import adaptation_iterates, curve_points, upgrade_evaluator_target
+from memrl_trl.evaluators import adaptation_iterates, curve_points
 from memrl_trl.rundir import write_json
 from memrl_trl.stats import mean_ci95
 from memrl_trl.validation import NonFiniteError
@@ -161,21 +161,8 @@ def load_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> tuple[Dic
     state = load_checkpoint(ckpt)
     if "config" not in state or "algo" not in state or "w" not in state["algo"]:
         raise ValueError(f"{ckpt} does not hold a run's 'config' and 'algo' state with 'w'.")
-    cfg = _upgrade_config(OmegaConf.create(upgrade_evaluator_target(state["config"])))
-    cfg = _apply_overrides(cfg, list(overrides))
+    cfg = _apply_overrides(OmegaConf.create(state["config"]), list(overrides))
     return cfg, state
-
-
-def _upgrade_config(cfg: DictConfig) -> DictConfig:
-    """A run's config from before task samplers took fields (``goals`` and ``size`` -> the field ``goal``)."""
-    tasks = cfg.get("tasks")
-    if tasks is not None and str(tasks.get("_target_", "")).endswith("FixedTaskSampler") and "goals" in tasks:
-        goals = tasks.goals
-        with open_dict(tasks):
-            del tasks["goals"]
-            tasks.pop("size", None)
-            tasks.goal = goals
-    return cfg
 
 
 def load_w(algo, w: TensorDictBase) -> None:
@@ -217,8 +204,8 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
     """Adaptation curves of the run in ``run_dir``; writes JSON and a figure (see the module docstring)."""
     from hydra.utils import instantiate
 
-    from memrl_trl.plotting import plot_adaptation_curves
     from memrl_trl.build import build
+    from memrl_trl.plotting import plot_adaptation_curves
 
     run_overrides, opts = parse_overrides(list(overrides))
     if opts["evaluator"] is not None:

@@ -22,9 +22,6 @@ k). Draw 0 runs on the run's random stream, as evaluation always has, so a run's
 R is; draws 1..R-1 run on streams forked from (seed, iteration, draw) and leave the run's stream untouched.
 The curves record the iterates θ^0 = w, θ^1, ..., θ^K through the ``on_iterate`` hook of the algorithm's
 ``adapt`` (:func:`adaptation_iterates`), so the sampler or exact oracle is used as it is.
-
-Saved run configs from before this module had its name point at ``memrl_trl.evaluation.<Class>``;
-:func:`upgrade_evaluator_target` maps them here (:data:`RENAMED_TARGETS`).
 """
 
 from __future__ import annotations
@@ -39,25 +36,8 @@ from memrl_trl.envs.family import flat_task_fields, random_generators
 from memrl_trl.objectives.policy_gradient import sampled_return, valid_mask
 from memrl_trl.stats import mean_ci95, t975
 
-__all__ = ["RENAMED_TARGETS", "ExactEvaluator", "SampledEvaluator", "adaptation_iterates", "curve_points",
-           "episode_returns", "episode_successes", "isolated_stream", "upgrade_evaluator_target"]
-
-#: ``_target_`` paths of the evaluators in saved run configs written before this module was named ``evaluators``
-RENAMED_TARGETS = {
-    "memrl_trl.evaluation.ExactEvaluator": "memrl_trl.evaluators.ExactEvaluator",
-    "memrl_trl.evaluation.SampledEvaluator": "memrl_trl.evaluators.SampledEvaluator",
-}
-
-
-def upgrade_evaluator_target(config: dict) -> dict:
-    """A saved run config (a plain dict, as checkpoints hold it) with a renamed ``evaluator._target_``
-    (:data:`RENAMED_TARGETS`) replaced by today's path: a copy, or ``config`` itself when nothing needs renaming.
-    ``config`` is never changed in place."""
-    node = config.get("evaluator")
-    target = node.get("_target_") if isinstance(node, dict) else None
-    if target not in RENAMED_TARGETS:
-        return config
-    return {**config, "evaluator": {**node, "_target_": RENAMED_TARGETS[target]}}
+__all__ = ["ExactEvaluator", "SampledEvaluator", "adaptation_iterates", "curve_points", "episode_returns",
+           "episode_successes", "isolated_stream"]
 
 
 @contextlib.contextmanager

@@ -24,7 +24,6 @@ from tensordict import TensorDictBase
 from memrl_trl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from memrl_trl.distributed import ProcessGroupLost, TaskShard
 from memrl_trl.envs.family import flat_task_fields, random_generators
-from memrl_trl.evaluators import upgrade_evaluator_target
 from memrl_trl.interrupts import RunInterrupted, Signals, SignalStop
 from memrl_trl.plotting import plot_inner_step_curves, plot_learning_curve
 from memrl_trl.rundir import config_changes, describe_changes, write_json
@@ -176,8 +175,7 @@ class Run:
     def load(self, state: dict) -> dict:
         """Continue from ``state``; returns the config changes since it was written (``config_changes``)."""
         p = self.parts
-        # a checkpoint from before the evaluators' module was renamed names the old path: not a change
-        changes = config_changes(upgrade_evaluator_target(dict(state["config"])), self.config)
+        changes = config_changes(state["config"], self.config)
         self._check_fits(state, changes)
         try:
             self.algo.load_state_dict(state["algo"])

@@ -97,32 +97,3 @@ def test_bad_inputs_say_how_to_fix_them(exact_run, tmp_path):
         evaluate_run(run, ["tasks=nope"])
     with pytest.raises(ValueError, match="do not fit this run's policy"):
         evaluate_run(run, ["policy.hidden=5", "eval.max_steps=1", "eval.repeats=1", f"eval.out={tmp_path}"])
-
-
-def test_a_run_config_from_before_samplers_took_fields_is_upgraded():
-    from omegaconf import OmegaConf
-
-    from memrl_trl.evaluate import _upgrade_config
-
-    old = OmegaConf.create({"tasks": {"_target_": "memrl_trl.envs.FixedTaskSampler", "goals": [[4, 4], [-4, 3]],
-                                      "size": 5}})
-    new = _upgrade_config(old)
-    assert dict(new.tasks) == {"_target_": "memrl_trl.envs.FixedTaskSampler", "goal": [[4, 4], [-4, 3]]}
-
-
-def test_a_run_saved_when_the_evaluators_lived_in_memrl_trl_evaluation_still_evaluates(exact_run, tmp_path):
-    import shutil
-
-    from memrl_trl.checkpoint import save_checkpoint
-
-    run, _ = exact_run
-    old = tmp_path / "old_run"
-    shutil.copytree(run / "checkpoints", old / "checkpoints")
-    state = load_checkpoint(old / "checkpoints" / "last.pt")
-    state["config"]["evaluator"]["_target_"] = "memrl_trl.evaluation.ExactEvaluator"     # the path it had then
-    save_checkpoint(state, old / "checkpoints" / "last.pt")
-    opts = ["eval.max_steps=2", "eval.repeats=1"]
-    then = evaluate_run(old, [*opts, f"eval.out={tmp_path / 'then'}"])
-    now = evaluate_run(run, [*opts, f"eval.out={tmp_path / 'now'}"])
-    assert then["evaluator"] == "exact"
-    assert then["normalized_return_per_goal"] == now["normalized_return_per_goal"]

@@ -196,20 +196,3 @@ def test_build_returns_the_runs_components_and_close_closes_both_samplers():
 
     dataclasses.replace(parts, train_sampler=Closing("train"), eval_sampler=Closing("eval")).close()
     assert closed == ["train", "eval"]
-
-
-@pytest.mark.slow
-def test_resuming_a_checkpoint_that_names_the_evaluators_old_module_changes_nothing_but_iterations(tmp_path):
-    from memrl_trl.checkpoint import save_checkpoint
-
-    overrides = [*TINY, "logger=none", "iterations=2"]
-    trainer.train(compose_cfg(overrides), tmp_path)
-    ckpt = tmp_path / "checkpoints" / "last.pt"
-    state = load_checkpoint(ckpt)
-    assert state["config"]["evaluator"]["_target_"] == "memrl_trl.evaluators.ExactEvaluator"
-    state["config"]["evaluator"]["_target_"] = "memrl_trl.evaluation.ExactEvaluator"   # as runs wrote it before
-    save_checkpoint(state, ckpt)
-    summary = trainer.train(compose_cfg([*overrides, "iterations=3"]), tmp_path)
-    assert summary["iterations"] == 3
-    segments = json.loads((tmp_path / "config_history.json").read_text())
-    assert segments[-1]["changed"] == {"iterations": {"from": 2, "to": 3}}
