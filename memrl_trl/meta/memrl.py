@@ -24,15 +24,11 @@ from tensordict import TensorDictBase
 from memrl_trl.adaptation.proximal import AdaptationResult, ProximalAscent
 from memrl_trl.distributed import TaskShard
 from memrl_trl.meta.base import MetaAlgorithm, MetaStep, adaptation_metrics
+from memrl_trl.meta.common import td_norm
 from memrl_trl.objectives.estimators import Estimator
 from memrl_trl.objectives.moreau import envelope_gradient
 
 __all__ = ["MEMRL"]
-
-
-def _norm(td: TensorDictBase) -> float:
-    # Σ v² per leaf, as MEMRL has always logged train/meta_grad_norm; td_norm (Σ ‖v‖²) rounds differently.
-    return float(torch.sqrt(sum(v.pow(2).sum() for v in td.values(True, True))))
 
 
 class MEMRL(MetaAlgorithm):
@@ -95,5 +91,5 @@ class MEMRL(MetaAlgorithm):
     def step(self, sampler) -> MetaStep:
         result = self.adapt(sampler)
         meta_grad = self.meta_update(result.theta)
-        metrics = {**adaptation_metrics(result, self.shard), "train/meta_grad_norm": _norm(meta_grad)}
+        metrics = {**adaptation_metrics(result, self.shard), "train/meta_grad_norm": td_norm(meta_grad)}
         return MetaStep(adaptation=result, meta_gradient=meta_grad, metrics=metrics)
