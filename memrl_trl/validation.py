@@ -3,8 +3,8 @@
 :func:`check_run_config` refuses a config whose top-level run keys (``iterations``, ``seed``, ``device``, ...) or
 whose step sizes and sizes (``algo.meta_batch_size``, ``inner.steps``, ``inner.beta``, every number under
 ``algo`` and ``inner``) are out of range, with a :class:`ConfigError` that names the key and the allowed values.
-The trainer (and :func:`~memrl_trl.trainer.build`) calls it before it creates the run directory, so a refused run
-writes nothing. The checks are plain code rather than a Hydra structured-config schema, so that the config
+The trainer (once per run) and :func:`~memrl_trl.build.build` call it before the run directory is created, so a
+refused run writes nothing. The checks are plain code rather than a Hydra structured-config schema, so that the config
 groups stay free to add keys (a new env's, a new solver's) without a schema to update. Components check
 their own arguments as well (e.g. :class:`~memrl_trl.adaptation.ProximalAscent`); these checks come first and
 name the Hydra key.
