@@ -123,7 +123,8 @@ def _output_dir(out_dir) -> Path:
 
 
 def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
-    shard = TaskShard.of_process_group(cfg.algo.meta_batch_size)
+    """One process's part of the run: read the checkpoint, build, resume or start, iterate, write the outputs."""
+    shard = TaskShard.of_process_group(cfg.algo.meta_batch_size)      # this process's tasks of every meta-batch
     writer = shard.is_writer
     if writer:
         clean_temp_files(out)
@@ -133,6 +134,7 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
     algo, evaluator = p.algo, p.evaluator
     snapshot, bar, in_step, logger = None, None, False, None
     try:
+        # resume from the checkpoint, or start afresh with the t = 0 evaluation
         signals.check()
         changes = None
         if state is not None:
@@ -159,6 +161,7 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
                    disable=not cfg.progress or not writer, dynamic_ncols=True)
         skips = 0
         while run.iteration < cfg.iterations:
+            # one meta-iteration: B tasks, the algorithm's step, a batch at θ̃, the finiteness checks
             snapshot = run.state() if writer else None     # only rank 0 saves, or rolls back a skip
             signals.check()
             t, in_step = run.iteration + 1, True
@@ -194,7 +197,7 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
                 log.warning("iteration %d skipped (on_nonfinite=skip; %d in a row): %s", t, skips, err)
                 if logger is not None:
                     logger.log_scalar("train/skipped_nonfinite", 1.0, step=t)
-            else:
+            else:           # the training metrics
                 skips = 0
                 run.iteration = t
                 run.transitions += sampled
@@ -213,7 +216,7 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
                             j = task_index(tasks[i], pool)
                             logger.log_scalar(f"train/task_{j}/pre_adaptation_return", r0, step=t)
                             logger.log_scalar(f"train/task_{j}/adapted_return", r1, step=t)
-            in_step = False
+            in_step = False         # evaluate and checkpoint
             if writer and (t % cfg.eval_interval == 0 or t == cfg.iterations):
                 signals.check()             # an evaluation can be long: a signal that came meanwhile stops first
                 entry = run.evaluate()
