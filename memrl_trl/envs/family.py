@@ -35,8 +35,9 @@ this module is the contract in code, and the only place the trainer learns about
   (``evaluator=exact``, ``exact=true``).
 * :class:`SupportsTaskValidation`: ``validate_tasks(tasks)``, family checks beyond the spec's bounds (the grid:
   integer cells; Meta-World: integer task ids).
-* :class:`SupportsFigures`: ``plot_run(history, figures_dir)``, the family's own figures of a run, and
-  ``figure_trajectories``, how many episodes per task the sampled evaluator keeps for them (0: none).
+* :class:`SupportsFigures`: ``plot_run(history, figures_dir)``, the family's own figures of a run;
+  :class:`KeepsFigureTrajectories`: ``figure_trajectories``, how many episodes per task the sampled evaluator keeps
+  for them (0: none).
 * :class:`SupportsRandomGenerator`: ``rng``, the env's own ``torch.Generator`` (checkpointed, forked for extra
   evaluation draws).
 
@@ -61,9 +62,9 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, OneHot
 
-__all__ = ["SupportsDirectStepping", "SupportsExactModel", "SupportsFigures", "SupportsRandomGenerator",
-           "SupportsTaskValidation", "TabularModel", "as_tasks", "env_facts", "flat_task_fields",
-           "random_generators", "task_index", "task_spec", "validate_tasks"]
+__all__ = ["KeepsFigureTrajectories", "SupportsDirectStepping", "SupportsExactModel", "SupportsFigures",
+           "SupportsRandomGenerator", "SupportsTaskValidation", "TabularModel", "as_tasks", "env_facts",
+           "flat_task_fields", "random_generators", "task_index", "task_spec", "validate_tasks"]
 
 
 # ---- optional capabilities ---------------------------------------------------------------------------------
@@ -124,11 +125,16 @@ class SupportsTaskValidation(Protocol):
 class SupportsFigures(Protocol):
     """The family's own figures of a run (the trainer calls ``plot_run`` after the last evaluation)."""
 
-    #: episodes per task whose observations the sampled evaluator keeps (under ``"trajectories"``) for the figures
-    figure_trajectories: int
-
     def plot_run(self, history: list[dict], figures: Path) -> None:
         """Write the family's figures of a run's evaluation ``history`` (entries of the evaluator) to ``figures``."""
+
+
+@runtime_checkable
+class KeepsFigureTrajectories(Protocol):
+    """Figures that draw evaluation episodes: the sampled evaluator keeps this many per task (0: none)."""
+
+    #: episodes per task whose observations the sampled evaluator keeps (under ``"trajectories"``) for the figures
+    figure_trajectories: int
 
 
 @runtime_checkable

@@ -14,6 +14,7 @@ import torch
 
 from memrl_trl.envs import GridNavigationEnv, PointNavigationEnv
 from memrl_trl.envs.family import (
+    KeepsFigureTrajectories,
     SupportsDirectStepping,
     SupportsExactModel,
     SupportsFigures,
@@ -23,8 +24,8 @@ from memrl_trl.envs.family import (
     random_generators,
 )
 
-PROTOCOLS = (SupportsDirectStepping, SupportsExactModel, SupportsFigures, SupportsTaskValidation,
-             SupportsRandomGenerator)
+PROTOCOLS = (KeepsFigureTrajectories, SupportsDirectStepping, SupportsExactModel, SupportsFigures,
+             SupportsTaskValidation, SupportsRandomGenerator)
 
 
 def _answers(env) -> set[str]:
@@ -40,7 +41,8 @@ def test_grid_offers_every_capability_and_an_exact_model_that_is_a_tabular_model
 
 def test_point_navigation_steps_directly_and_draws_figures_but_has_no_exact_model():
     env = PointNavigationEnv(num_tasks=2, num_trajectories=3, horizon=4, seed=0)
-    assert _answers(env) == {"SupportsDirectStepping", "SupportsFigures", "SupportsRandomGenerator"}
+    assert _answers(env) == {"KeepsFigureTrajectories", "SupportsDirectStepping", "SupportsFigures",
+                            "SupportsRandomGenerator"}
     assert env.figure_trajectories > 0
 
 
