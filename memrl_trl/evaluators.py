@@ -26,7 +26,6 @@ The curves record the iterates θ^0 = w, θ^1, ..., θ^K through the ``on_iterat
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 import torch
@@ -35,31 +34,10 @@ from tensordict import TensorDictBase
 from memrl_trl.envs.family import KeepsFigureTrajectories, SupportsExactModel, flat_task_fields, random_generators
 from memrl_trl.objectives.policy_gradient import sampled_return, valid_mask
 from memrl_trl.stats import mean_ci95, t975
+from memrl_trl.streams import draw_seed, isolated_stream
 
 __all__ = ["ExactEvaluator", "SampledEvaluator", "adaptation_iterates", "curve_points", "episode_returns",
-           "episode_successes", "isolated_stream"]
-
-
-@contextlib.contextmanager
-def isolated_stream(seed: int, generators: list[torch.Generator]):
-    """Run a block on its own random stream: torch's global generators (CPU, and CUDA when in use) and the
-    given env generators are seeded from ``seed`` and restored afterwards."""
-    devices = list(range(torch.cuda.device_count())) if torch.cuda.is_initialized() else []
-    saved = [g.get_state() for g in generators]
-    with torch.random.fork_rng(devices=devices):
-        torch.manual_seed(seed)
-        for i, g in enumerate(generators):
-            g.manual_seed(seed + 7919 * (i + 1))
-        try:
-            yield
-        finally:
-            for g, state in zip(generators, saved):
-                g.set_state(state)
-
-
-def draw_seed(seed: int, iteration: int, draw: int) -> int:
-    """The seed of an extra evaluation draw, a function of (run seed, iteration, draw) only."""
-    return (int(seed) * 1_000_003 + int(iteration) * 9_973 + int(draw)) % (2**62)
+           "episode_successes"]
 
 
 def episode_returns(batch: TensorDictBase, gamma: float, discounted: bool = True) -> torch.Tensor:

@@ -32,7 +32,7 @@ from collections.abc import Iterable, Iterator, Sequence
 
 import torch
 
-__all__ = ["PHASES", "TaskStreams", "active", "current", "splitmix64"]
+__all__ = ["PHASES", "TaskStreams", "active", "current", "draw_seed", "isolated_stream", "splitmix64"]
 
 _M64 = (1 << 64) - 1
 _GOLDEN = 0x9E3779B97F4A7C15
@@ -215,3 +215,25 @@ def active(streams: TaskStreams | None) -> Iterator[TaskStreams | None]:
         yield streams
     finally:
         _ACTIVE.reset(token)
+
+
+@contextlib.contextmanager
+def isolated_stream(seed: int, generators: list[torch.Generator]):
+    """Run a block on its own random stream: torch's global generators (CPU, and CUDA when in use) and the
+    given env generators are seeded from ``seed`` and restored afterwards."""
+    devices = list(range(torch.cuda.device_count())) if torch.cuda.is_initialized() else []
+    saved = [g.get_state() for g in generators]
+    with torch.random.fork_rng(devices=devices):
+        torch.manual_seed(seed)
+        for i, g in enumerate(generators):
+            g.manual_seed(seed + 7919 * (i + 1))
+        try:
+            yield
+        finally:
+            for g, state in zip(generators, saved):
+                g.set_state(state)
+
+
+def draw_seed(seed: int, iteration: int, draw: int) -> int:
+    """The seed of an extra evaluation draw, a function of (run seed, iteration, draw) only."""
+    return (int(seed) * 1_000_003 + int(iteration) * 9_973 + int(draw)) % (2**62)
