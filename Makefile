@@ -5,6 +5,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 ARGS ?=
 PYTEST_ARGS ?=
+# pytest-xdist: one worker per core, at most 4 (most tests are single-threaded and many start subprocesses)
+TEST_WORKERS ?= -n auto --maxprocesses=4 --dist worksteal
 
 .PHONY: install train test test-fast lint bench clean
 
@@ -23,10 +25,10 @@ train: $(STAMP)   ## the default run (experiment=tuned, the paper's grid); overr
 	$(PY) train.py $(ARGS)
 
 test: $(STAMP)    ## the whole suite, learning-sanity checks included
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest $(TEST_WORKERS) $(PYTEST_ARGS)
 
 test-fast: $(STAMP)
-	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest $(TEST_WORKERS) -m "not slow" $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(PY) -m ruff check memrl_trl tests benchmarks experiments examples train.py setup.py

@@ -263,3 +263,56 @@ def test_a_synthetic_package_with_a_cycle_and_a_family_import_fails_both_checks(
     assert graph["memrl_trl.envs.grid"] == {"memrl_trl.envs.family": {"helper"}}       # a relative import
     assert find_cycles(graph) == [["memrl_trl.a", "memrl_trl.b"]]
     assert family_imports_outside_envs(graph, modules) == [("memrl_trl.trainerish", "memrl_trl.envs.grid")]
+
+
+# ---- docs/architecture.md draws the package as its imports -----------------------------------------------------
+DRAWING = ROOT / "docs" / "architecture.md"
+#: imported from everywhere and importing only each other: left out of the drawing (its text says so)
+SUPPORT = {"checkpoint", "rundir", "validation", "interrupts", "loggers", "plotting", "stats", "streams", "distributed"}
+
+
+def part(module: str) -> str:
+    """The drawing's node of a module: its folder under memrl_trl, or its own name at the top level."""
+    parts = module.split(".")
+    if len(parts) == 1:
+        return "memrl_trl"
+    return "main" if parts[1] == "__main__" else parts[1]
+
+
+def part_imports(graph) -> set[tuple[str, str]]:
+    return {(part(a), part(b)) for a, edges in graph.items() for b in edges if part(a) != part(b)}
+
+
+def drawn_arrows(text: str) -> tuple[set[tuple[str, str]], set[tuple[str, str]]]:
+    """(solid, dotted) arrows of the ```mermaid block of the page."""
+    block = text.split("```mermaid", 1)[1].split("```", 1)[0]
+    solid, dotted = set(), set()
+    for line in block.splitlines():
+        for arrow, out in (("-.->", dotted), ("-->", solid)):
+            if arrow in line:
+                a, b = (s.strip() for s in line.split(arrow))
+                out.add((a, b))
+                break
+    return solid, dotted
+
+
+def test_the_drawing_of_the_package_is_its_imports(package):
+    _, graph = package
+    imports = part_imports(graph)
+    solid, dotted = drawn_arrows(DRAWING.read_text())
+    into_support = {(a, b) for a, b in imports if b in SUPPORT}
+    support_out = {(a, b) for a, b in imports if a in SUPPORT and b not in SUPPORT}
+    assert not support_out, f"a support module imports a part of the library; draw it or move it: {support_out}"
+    expected = imports - into_support
+    assert solid == expected, (f"docs/architecture.md's drawing differs from the imports: drawn but not imported "
+                               f"{sorted(solid - expected)}, imported but not drawn {sorted(expected - solid)}")
+    assert not dotted & imports, "a dotted arrow (made from the config) is an import: draw it solid"
+
+
+def test_the_drawing_check_sees_a_missing_and_an_extra_arrow():
+    graph = {"memrl_trl.trainer": {"memrl_trl.build": set(), "memrl_trl.rundir": set()},
+             "memrl_trl.build": {"memrl_trl.envs.family": set()}, "memrl_trl.envs.family": {}}
+    assert part_imports(graph) == {("trainer", "build"), ("trainer", "rundir"), ("build", "envs")}
+    solid, dotted = drawn_arrows("x\n```mermaid\nflowchart TD\n    trainer --> build\n    build -.-> meta\n```\n")
+    assert solid == {("trainer", "build")} and dotted == {("build", "meta")}
+    assert solid != part_imports(graph) - {("trainer", "rundir")}       # build --> envs is not drawn

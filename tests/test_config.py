@@ -6,7 +6,10 @@ from memrl_trl.trainer import build
 from tests.helpers import CONF, compose_cfg
 
 GROUPS = {g.name: sorted(p.stem for p in g.glob("*.yaml")) for g in CONF.iterdir() if g.is_dir()}
-CASES = [(group, option) for group, options in sorted(GROUPS.items()) for option in options]
+#: every option a user picks on the command line; regime/ and per_algo/ are picked by the presets and the algorithm
+#: (tests/test_composition.py checks them), and the *_sweep presets are run with -m
+CASES = [(group, option) for group, options in sorted(GROUPS.items()) for option in options
+         if group not in ("per_algo", "regime") and not (group == "experiment" and option.endswith("_sweep"))]
 
 
 def test_the_config_groups_exist():
@@ -35,10 +38,6 @@ FAMILY = {
 
 @pytest.mark.parametrize("group, option", CASES, ids=[f"{g}={o}" for g, o in CASES])
 def test_every_config_composes_and_builds(group, option):
-    if group == "experiment" and option.endswith("_sweep"):
-        pytest.skip("sweep configs are exercised by -m runs")
-    if group in ("per_algo", "regime"):
-        pytest.skip("a preset picks its regime and the algorithm its values (test_composition.py)")
     cfg = compose_cfg([f"{group}={option}", *FAMILY.get((group, option), [])])
     OmegaConf.to_container(cfg, resolve=True)           # every interpolation resolves
     if group == "logger":

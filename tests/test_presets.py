@@ -89,7 +89,7 @@ def test_generalisation_and_baselines_scripts_quick(tmp_path):
     T, K = gen["iterations_memrl"], gen["K"]
     assert gen["batches_per_iteration_baselines"] == {"fomaml": K + 1}
     assert gen["iterations_baselines"] == {"fomaml": round(T * K / (K + 1))}
-    run_script(tmp_path, "experiments/baselines.py", "--quick", "--algos", "memrl", "multitask")
+    run_script(tmp_path, "experiments/baselines.py", "--quick", "--seeds", "0", "--algos", "memrl", "multitask")
     base = json.loads((tmp_path / "res" / "baselines_paper_quick.json").read_text())
     t = base["table"]
     # equal budgets: multitask draws 1 batch per iteration where MEMRL draws K = 8
