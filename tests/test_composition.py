@@ -3,8 +3,11 @@ command line takes that option's values, a preset changes only what it names, an
 job its option's values (tests/meta/test_algorithms_train.py sweeps the algo group through train.py -m). The expected
 values are read from the option files themselves, not from the composed config."""
 
+import inspect
+
 import pytest
 import yaml
+from hydra.utils import get_class
 from omegaconf import OmegaConf
 
 from memrl_trl.cli import compose_config
@@ -181,3 +184,15 @@ def test_plain_step_is_tuned_with_algorithm_1s_step_8_as_written():
     assert plain["algo"].pop("alpha") * plain["algo"]["lam"] == 0.5
     tuned["algo"].pop("alpha")
     assert plain == tuned
+
+
+@pytest.mark.parametrize("preset", ["point_nav", "cheetah_vel", "cheetah_dir", "ml1_reach"])
+@pytest.mark.parametrize("algo", ["memrl", "maml", "fomaml", "reptile", "multitask", "maml_trpo"])
+def test_every_algorithm_takes_every_key_the_peers_presets_give_it(preset, algo):
+    """A preset's algo values are the constructor's arguments: a key the class does not take (MAML-TRPO has no
+    meta-optimizer: its step is the trust region's) would fail only when the run is built."""
+    cfg = raw(f"experiment={preset}", f"algo={algo}")
+    params = inspect.signature(get_class(cfg.algo._target_)).parameters
+    takes_any = any(p.kind is p.VAR_KEYWORD for p in params.values())
+    extra = {k for k in cfg.algo if not k.startswith("_")} - set(params)
+    assert takes_any or not extra, f"experiment={preset} gives algo={algo} keys it does not take: {sorted(extra)}"

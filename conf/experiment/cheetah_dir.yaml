@@ -28,9 +28,6 @@ evaluator:
   episodes: 25             # fresh episodes per direction and inner step k
 algo:
   meta_batch_size: 2       # both directions in every meta-batch (the peers: 40 draws from the two)
-  meta_optimizer:          # Adam on each method's meta-direction (pytorch-maml-rl: TRPO with max KL 0.01)
-    _target_: torch.optim.Adam
-    _partial_: true
 estimator:                 # eq. 8-9 with the peers' linear feature baseline (fitted leave-one-trajectory-out)
   baseline: linear         # and their normalised advantages
   normalize_advantages: true

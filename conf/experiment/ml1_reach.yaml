@@ -28,9 +28,6 @@ evaluator:
   curve: false             # score w and θ̃ only, not every inner iterate
 algo:
   meta_batch_size: 5
-  meta_optimizer:
-    _target_: torch.optim.Adam
-    _partial_: true
 estimator:                 # eq. 8-9 with the peers' linear feature baseline (fitted leave-one-trajectory-out)
   baseline: linear         # and their normalised advantages
   normalize_advantages: true
