@@ -2,6 +2,7 @@
 the experiment scripts run end to end on tiny budgets."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -201,3 +202,27 @@ def test_compact_json_is_the_same_data_one_line_per_run():
     assert '  "seeds": [0, 1, 2],' in lines and '  "command": "python x.py",' in lines
     assert '    "a": [{"curve": [[0.0, -87.5], [750000.0, -45.2]], "k": [0, 1, 2]}]' in lines
     assert len(lines) == 12 and compact_json(data, expand=0) == json.dumps(data)
+
+
+def test_the_reproduction_interval_is_one_more_draws(monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+    from reproduce import prediction_interval
+
+    # n = 3, mean 2, s = 1: 2 ± t_{0.975, 2} · √(4/3) = 2 ± 4.303 · 1.1547
+    low, high = prediction_interval([1.0, 2.0, 3.0])
+    assert abs(high - 2 - 4.303 * math.sqrt(4 / 3)) < 1e-9 and abs((low + high) / 2 - 2) < 1e-12
+
+
+@pytest.mark.slow
+def test_reproduce_script_quick(tmp_path):
+    out = tmp_path / "rep"
+    run_script(tmp_path, "experiments/reproduce.py", "--quick", "--only", "grid_paper", "point_nav_memrl",
+               "--out", str(out), timeout=300)
+    report = json.loads((out / "reproduce_quick.json").read_text())
+    rows = {r["check"]: r for r in report["rows"]}
+    assert set(rows) == {"grid_paper", "point_nav_memrl"}
+    paper = json.loads((ROOT / "experiments/results/paper_seeds.json").read_text())
+    seed0 = paper["table"]["adapted t=120"]["per_seed_per_task"][0]
+    assert rows["grid_paper"]["published_seed0"] == pytest.approx(sum(seed0) / len(seed0))
+    assert all(r["within_spread"] is None and math.isfinite(r["rerun_seed0"]) for r in rows.values())
+    assert "| headline |" in (out / "reproduce_quick.md").read_text()
