@@ -178,11 +178,14 @@ def test_the_conf_tree_is_at_most_three_levels_deep():
     assert max(depths.values()) <= 3, {p: d for p, d in depths.items() if d > 3}
 
 
-def test_plain_step_is_tuned_with_algorithm_1s_step_8_as_written():
+def test_plain_step_is_tuned_with_algorithm_1s_step_8_as_written_on_every_goal_at_once():
     tuned, plain = OmegaConf.to_container(raw("experiment=tuned")), OmegaConf.to_container(raw("experiment=plain_step"))
     assert plain["algo"].pop("meta_optimizer") is None and tuned["algo"].pop("meta_optimizer") is not None
     assert plain["algo"].pop("alpha") * plain["algo"]["lam"] == 0.5
     tuned["algo"].pop("alpha")
+    # every goal in every meta-batch (the paper's grid has 3): step 8's pull toward the batch's mean θ̃ spans them all
+    assert plain["algo"].pop("meta_batch_size") == len(plain["tasks"]["goal"]) == 3
+    assert tuned["algo"].pop("meta_batch_size") == 2
     assert plain == tuned
 
 
