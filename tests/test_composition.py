@@ -76,16 +76,8 @@ def test_a_preset_changes_only_what_it_names():
                         ("estimator", "tuned")):
         named |= {(group, k) for k in option(group, name)}
     base, tuned = raw("experiment=none"), raw("experiment=tuned")
-
-    def leaves(node, path=()):
-        if isinstance(node, dict):
-            for k, v in node.items():
-                yield from leaves(v, (*path, k))
-        else:
-            yield path, node
-
-    a = dict(leaves(OmegaConf.to_container(base)))
-    b = dict(leaves(OmegaConf.to_container(tuned)))
+    a = dict(_leaves(OmegaConf.to_container(base)))
+    b = dict(_leaves(OmegaConf.to_container(tuned)))
     changed = {p for p in a.keys() | b.keys() if a.get(p) != b.get(p)}
     assert changed, "the preset changes nothing"
     assert [p for p in changed if not any(p[:len(n)] == n for n in named)] == []
