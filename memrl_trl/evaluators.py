@@ -31,7 +31,13 @@ import math
 import torch
 from tensordict import TensorDictBase
 
-from memrl_trl.envs.family import KeepsFigureTrajectories, SupportsExactModel, flat_task_fields, random_generators
+from memrl_trl.envs.family import (
+    FIGURE_TASKS,
+    KeepsFigureTrajectories,
+    SupportsExactModel,
+    flat_task_fields,
+    random_generators,
+)
 from memrl_trl.objectives.policy_gradient import sampled_return, valid_mask
 from memrl_trl.stats import mean_ci95, t975
 from memrl_trl.streams import draw_seed, isolated_stream
@@ -322,7 +328,7 @@ class SampledEvaluator(_Evaluator):
                 scored[k] = scores
         out = {"scores": scored, "inner_steps": result.steps.tolist(), "ks": ks}
         if first and self.keep:
-            out["trajectories"] = _positions(batch, self.keep)
+            out["trajectories"] = _positions(batch[:FIGURE_TASKS], self.keep)
         return out
 
     def _combine(self, draws: list[dict], K: int) -> dict:
@@ -369,8 +375,8 @@ def _pooled_ci(x: torch.Tensor) -> list[float]:
 
 
 def _positions(batch: TensorDictBase, n: int) -> list:
-    """The positions (observations) of the first ``n`` episodes of each task ``[N][n][H+1][obs]``, each held at its
-    last valid state after its first done."""
+    """The positions (observations) of the first ``n`` episodes of each task of ``batch`` ``[N][n][H+1][obs]``,
+    each held at its last valid state after its first done."""
     obs = batch.get("observation")
     nxt = batch.get(("next", "observation"))
     bs = batch.batch_size

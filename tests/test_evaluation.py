@@ -9,6 +9,7 @@ from tensordict import TensorDict
 
 from memrl_trl.adaptation import ProximalAscent, TrajectorySampler
 from memrl_trl.envs import GridNavigationEnv, PointNavigationEnv
+from memrl_trl.envs.family import FIGURE_TASKS
 from memrl_trl.evaluators import ExactEvaluator, SampledEvaluator, _positions, episode_returns
 from memrl_trl.meta import MEMRL
 from memrl_trl.modules import make_gaussian_policy, make_policy
@@ -81,6 +82,21 @@ def test_kept_trajectories_hold_their_last_state_after_a_done():
     done = torch.tensor([False, True, False, False]).view(1, 1, 4, 1)
     batch = TensorDict({"observation": obs, "next": {"observation": nxt, "done": done}}, batch_size=[1, 1, 4])
     assert _positions(batch, 1) == [[[[0, 0], [1, 0], [2, 0], [2, 0], [2, 0]]]]
+
+
+def test_trajectories_are_kept_for_the_figures_tasks_only():
+    """With N above FIGURE_TASKS, the entry (and so every checkpoint and eval_history.json) holds the paths of the
+    first FIGURE_TASKS tasks only, the ones the figure draws: the first task's paths as with N = 2."""
+    N, D, H = FIGURE_TASKS + 3, 4, 5
+    env = PointNavigationEnv(num_tasks=N, num_trajectories=D, horizon=H, seed=1)
+    actor = make_gaussian_policy(hidden=8, seed=0, init_std=0.5)
+    algo = MEMRL(actor, ProximalAscent(steps=1, beta=0.05), lam=1.0, alpha=0.1, meta_batch_size=2)
+    tasks = env.sample_tasks(N, torch.Generator().manual_seed(0))
+    entry = SampledEvaluator(env, actor, gamma=0.9, repeats=1, curve=False)(
+        algo, TrajectorySampler(env, actor, backend="direct"), tasks)
+    paths = torch.tensor(entry["trajectories"])
+    assert len(entry["goal"]) == N
+    assert paths.shape == (FIGURE_TASKS, env.figure_trajectories, H + 1, 2)
 
 
 def test_exact_evaluator_curve_is_the_dp_return_of_each_iterate():

@@ -133,8 +133,14 @@ class SupportsFigures(Protocol):
 class KeepsFigureTrajectories(Protocol):
     """Figures that draw evaluation episodes: the sampled evaluator keeps this many per task (0: none)."""
 
-    #: episodes per task whose observations the sampled evaluator keeps (under ``"trajectories"``) for the figures
+    #: episodes per task whose observations the sampled evaluator keeps (under ``"trajectories"``) for the figures,
+    #: for the first :data:`FIGURE_TASKS` evaluation tasks
     figure_trajectories: int
+
+
+#: evaluation tasks whose episodes the figures draw (and the evaluator keeps): more paths on one panel are
+#: unreadable, and keeping them for all N tasks made every checkpoint and eval_history.json carry N·n·(H+1) points
+FIGURE_TASKS = 8
 
 
 @runtime_checkable

@@ -8,12 +8,13 @@ from pathlib import Path
 
 import torch
 
+from memrl_trl.envs.family import FIGURE_TASKS
 from memrl_trl.plotting import COLORS, new_figure, save_figure
 
 __all__ = ["plot_run", "plot_trajectories"]
 
 
-def plot_run(history: list[dict], figures: Path, max_tasks: int = 8) -> None:
+def plot_run(history: list[dict], figures: Path, max_tasks: int = FIGURE_TASKS) -> None:
     """``trajectories.png``: the first episodes of each evaluation task's adapted policy with its goal, at the
     first and at the last evaluation (at most ``max_tasks`` tasks, so the paths stay readable); nothing when the
     history holds no trajectories."""
