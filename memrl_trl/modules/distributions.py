@@ -129,7 +129,8 @@ def normal_sample(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     streams, or ``torch.normal(loc, scale)`` outside a task-streams block. The direct sampler and
     :class:`StreamNormal` both draw with it, so the two sampler backends agree."""
     loc, scale = loc.detach(), scale.detach()
-    shape = torch.broadcast_shapes(loc.shape, scale.shape)
+    # the policies expand scale to loc's shape; broadcast_shapes costs ~80 µs a rollout step, so only when needed
+    shape = loc.shape if loc.shape == scale.shape else torch.broadcast_shapes(loc.shape, scale.shape)
     streams = task_streams.current()
     if streams is None:
         return torch.normal(loc.expand(shape), scale.expand(shape))

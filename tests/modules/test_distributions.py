@@ -132,3 +132,22 @@ def test_policies_with_either_sampler_score_actions_identically(distribution):
 def test_unknown_distribution_is_refused():
     with pytest.raises(ValueError, match="policy.distribution must be one of"):
         make_policy(distribution="gumbel")
+
+
+def test_normal_sample_broadcasts_a_smaller_scale_as_its_expanded_copy():
+    """The same-shape fast path and the broadcast path give the same draw, in and outside a task-streams block."""
+    from memrl_trl import streams as task_streams
+    from memrl_trl.modules.distributions import normal_sample
+
+    loc = torch.randn(3, 4, 2)
+    scale = torch.tensor([0.5, 2.0])
+    draws = []
+    for s in (scale, scale.expand_as(loc)):
+        streams = task_streams.TaskStreams(seed=0, slots=3)
+        with task_streams.active(streams):
+            inside = normal_sample(loc, s)
+        torch.manual_seed(0)
+        draws.append((inside, normal_sample(loc, s)))
+    assert draws[0][0].shape == loc.shape
+    assert torch.equal(draws[0][0], draws[1][0]) and torch.equal(draws[0][1], draws[1][1])
+    assert not torch.equal(draws[0][0], loc)                                   # a draw, not the mean
