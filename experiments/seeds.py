@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import RESULTS, fmt, mean_std, run_dir, run_trainings, write_result  # noqa: E402
 
 TARGET_MEAN, TARGET_MIN = 0.9, 0.8
+LOST = 0.9          # a seed with a task below this is counted apart: the share of seeds that lose a goal
 
 
 def _reaches(path, goal) -> tuple[bool, bool]:
@@ -85,7 +86,13 @@ def main(argv=None) -> dict:
     for row, v in table.items():
         lines.append(f"| {row} | " + " | ".join(fmt(*x) for x in v["per_task"]) + f" | {fmt(*v['task_mean'])} |")
     worst = min(v for s in final for v in s)
-    lines += ["", f"Lowest adapted return of any task and seed at t={T}: {worst:.3f}. "
+    task_min = [min(v[i] for v in final) for i in range(n_tasks)]
+    lines.append(f"| adapted t={T}, lowest seed | " + " | ".join(f"{m:.3f}" for m in task_min) + " | |")
+    lowest = [min(v) for v in final]                                    # each seed's worst task
+    below = sum(m < LOST for m in lowest)
+    lines += ["", f"Lowest task per seed at t={T}: " + ", ".join(f"{m:.3f}" for m in lowest) +
+              f". Seeds with any task below {LOST}: {below} of {len(lowest)}.",
+              "", f"Lowest adapted return of any task and seed at t={T}: {worst:.3f}. "
               f"Greedy adapted paths reach every goal in every seed: {target['greedy_paths_reach_every_goal']} "
               f"(end on it: {target['greedy_paths_end_on_every_goal']}).",
               f"Targets of issue 5 (adapted ≥ {TARGET_MEAN} per task on average, no seed below {TARGET_MIN}, "
@@ -105,6 +112,8 @@ def main(argv=None) -> dict:
                           "per_seed_per_task": v["per_seed"]} for k, v in table.items()},
             "greedy_paths_reach_goal_per_seed": [[r[0] for r in s] for s in reach],
             "greedy_paths_end_on_goal_per_seed": [[r[1] for r in s] for s in reach],
+            "adapted_lowest_task_per_seed": lowest, "adapted_lowest_seed_per_task": task_min,
+            f"seeds_with_a_task_below_{LOST}": below,
             "targets": target, "wall_time_s": wall, "extra_overrides": extra}
     write_result(name, data, "\n".join(lines))
     return data

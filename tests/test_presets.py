@@ -76,6 +76,10 @@ def test_seeds_script_quick(tmp_path):
     data = json.loads((tmp_path / "res" / "paper_seeds_quick.json").read_text())
     assert data["seeds"] == [0, 1] and data["iterations"] == 10
     assert set(data["targets"]) >= {"adapted_mean_per_task_ge_0.9", "no_seed_below_0.8"}
+    final = data["table"]["adapted t=10"]["per_seed_per_task"]
+    assert data["adapted_lowest_task_per_seed"] == [min(v) for v in final]
+    assert data["adapted_lowest_seed_per_task"] == [min(v[i] for v in final) for i in range(3)]
+    assert data["seeds_with_a_task_below_0.9"] == sum(min(v) < 0.9 for v in final)
     assert (tmp_path / "res" / "paper_seeds_quick.png").exists()
 
 
