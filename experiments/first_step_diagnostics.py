@@ -24,9 +24,9 @@ import json
 import sys
 
 import torch
-from hydra.utils import instantiate
 
 from memrl_trl.adaptation.sampling import TrajectorySampler
+from memrl_trl.build import env_factory
 from memrl_trl.evaluate import load_run, load_w, random_init
 from memrl_trl.exact.tabular import TabularGrid
 from memrl_trl.trainer import build
@@ -38,7 +38,7 @@ def main(argv: list[str]) -> dict:
     parts = build(cfg)
     parts.close()
     algo, policy, goals = parts.algo, parts.policy, parts.tasks.eval_tasks()["goal"]
-    env = instantiate(cfg.env)(num_tasks=len(goals), goals=goals, seed=int(cfg.seed) + 2)
+    env = env_factory(cfg.env)(num_tasks=len(goals), goals=goals, seed=int(cfg.seed) + 2)
     tab = TabularGrid.from_env(env, gamma=cfg.gamma)
     j_star = tab.optimal_return(goals)
     beta = float(cfg.inner.beta)

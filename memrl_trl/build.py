@@ -20,12 +20,13 @@ from typing import TYPE_CHECKING
 import torch
 from hydra.errors import InstantiationException
 from hydra.utils import get_class, get_method, instantiate
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.distributed import TaskShard
 from memrl_trl.envs.family import SupportsExactModel, env_facts
+from memrl_trl.envs.transforms import transformed_family_env
 from memrl_trl.streams import TaskStreams
 from memrl_trl.validation import ConfigError, NonFiniteError, all_finite, check_run_config, describe_nonfinite
 
@@ -36,7 +37,8 @@ if TYPE_CHECKING:
     from memrl_trl.envs.tasks import TaskSampler
     from memrl_trl.meta.base import MetaAlgorithm
 
-__all__ = ["NonFiniteHints", "RunComponents", "apply_transition_budget", "assemble", "build", "build_policy"]
+__all__ = ["NonFiniteHints", "RunComponents", "apply_transition_budget", "assemble", "build", "build_policy",
+           "env_factory"]
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +52,29 @@ def _instantiate(node, **kwargs):
         if isinstance(e.__cause__, (ValueError, TypeError)):
             raise e.__cause__ from None
         raise
+
+
+def env_factory(node: DictConfig) -> Callable[..., EnvBase]:
+    """The constructor of an env option (``cfg.env``): ``make(num_tasks=..., seed=..., ...)`` builds the family's env
+    (the ``_partial_`` node without its ``transforms`` key) and, where ``env.transforms`` lists TorchRL transform
+    configs, wraps it in them: :func:`~memrl_trl.envs.transforms.transformed_family_env`, with new transform
+    instances for every env (a transform belongs to one env), so the training and the evaluation env get the same."""
+    transforms = node.get("transforms") if isinstance(node, DictConfig) else None
+    if transforms is None:
+        return _instantiate(node)
+    if not isinstance(transforms, ListConfig) or not all(
+            isinstance(t, DictConfig) and "_target_" in t for t in transforms):
+        raise ConfigError(f"env.transforms must be a list of TorchRL transform configs, each with a _target_, e.g. "
+                          f"[{{_target_: torchrl.envs.StepCounter}}]; got {OmegaConf.to_yaml(transforms).strip()!r}.")
+    family = OmegaConf.to_container(node, resolve=True)
+    family.pop("transforms")
+    family = _instantiate(OmegaConf.create(family))
+
+    def make(**kwargs) -> EnvBase:
+        # _convert_="all": plain lists (in_keys=[observation]) where TorchRL's transforms expect them
+        return transformed_family_env(family(**kwargs), [_instantiate(t, _convert_="all") for t in transforms])
+
+    return make
 
 
 @dataclass(frozen=True)
@@ -206,7 +231,7 @@ def assemble(cfg: DictConfig, shard: TaskShard) -> RunComponents:
         torch.set_num_threads(int(cfg.num_threads))
     torch.manual_seed(cfg.seed)
     tasks = _instantiate(cfg.tasks)
-    make_env = _instantiate(cfg.env)
+    make_env = env_factory(cfg.env)
     B, limit = shard.total, tasks.max_meta_batch_size
     if limit is not None and B > limit:
         raise ValueError(f"algo.meta_batch_size={B} exceeds the {limit} training tasks of the task sampler "

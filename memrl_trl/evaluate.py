@@ -208,7 +208,7 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
     """Adaptation curves of the run in ``run_dir``; writes JSON and a figure (see the module docstring)."""
     from hydra.utils import instantiate
 
-    from memrl_trl.build import build
+    from memrl_trl.build import build, env_factory
     from memrl_trl.plotting import plot_adaptation_curves
 
     run_overrides, opts = parse_overrides(list(overrides))
@@ -242,7 +242,7 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
         _, other = load_run(init)
         w0 = other["algo"]["w"]
 
-    env = instantiate(cfg.env)(num_tasks=len(tasks), seed=seed + 2)
+    env = env_factory(cfg.env)(num_tasks=len(tasks), seed=seed + 2)   # with env.transforms, as the run's
     env.set_task(tasks)
     source = TrajectorySampler(env, policy, backend=cfg.get("sampler_backend", "collector"))
     if cfg.get("exact", False):

@@ -370,9 +370,11 @@ def _pooled_ci(x: torch.Tensor) -> list[float]:
 
 def _positions(batch: TensorDictBase, n: int) -> list:
     """The positions (observations) of the first ``n`` episodes of each task ``[N][n][H+1][obs]``, each held at its
-    last valid state after its first done."""
-    obs = batch.get("observation")
-    nxt = batch.get(("next", "observation"))
+    last valid state after its first done. A family that keeps its state under ``"position"`` (the point) is drawn
+    from it: ``"observation"`` is what the policy saw, which env transforms (``ObservationNorm``) may rescale."""
+    key = "position" if "position" in batch.keys() else "observation"
+    obs = batch.get(key)
+    nxt = batch.get(("next", key))
     bs = batch.batch_size
     path = torch.cat([obs[:, :n, :1], nxt[:, :n]], dim=2)              # [N, n, H+1, obs]
     done = batch.get(("next", "done")).reshape(bs)[:, :n]

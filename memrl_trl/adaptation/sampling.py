@@ -8,6 +8,10 @@ plain tensors and builds the TensorDict once per batch; it skips the per-step Te
 ``EnvBase.step``, ``step_mdp`` and ``ProbabilisticActor``, which at the paper's small sizes cost more than the
 arithmetic (``benchmarks/throughput.py`` times both).
 
+On a ``TransformedEnv`` (an env option's ``transforms:``) the Collector runs every transform; the direct loop
+applies the ones it reproduces value for value and refuses any other by name
+(:class:`~memrl_trl.envs.transforms.DirectTransforms`), so the two still return the same batches.
+
 With ``streams`` (a :class:`~memrl_trl.streams.TaskStreams`, which the trainer always gives its training
 sampler), every batch is drawn inside :func:`memrl_trl.streams.active`: task i's actions and resets come from task
 slot i's stream, in both backends, so a task's trajectories are the same whichever tasks are sampled beside it.
@@ -19,11 +23,13 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModule
 from torchrl.collectors import Collector
+from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
 from memrl_trl import streams as task_streams
 from memrl_trl.adaptation.source import SampledSource
 from memrl_trl.envs.family import SupportsDirectStepping
+from memrl_trl.envs.transforms import DirectTransforms
 from memrl_trl.modules.distributions import InverseCDFCategorical, StreamNormal, normal_sample
 
 __all__ = ["BACKENDS", "TrajectorySampler"]
@@ -89,8 +95,14 @@ class TrajectorySampler(SampledSource):
         self.env, self.policy, self.backend, self.streams = env, policy, backend, streams
         self.collector = None
         if backend == "direct":
+            # A TransformedEnv's family env steps on plain tensors; its transforms are applied here, value for
+            # value as TransformedEnv.step applies them, or refused by name (memrl_trl.envs.transforms)
+            self._base = env.base_env if isinstance(env, TransformedEnv) else env
             (self._net, self._obs_key, self._out_keys, self._dist_args, self._dist_cls,
-             self._dist_kwargs) = _direct_parts(env, policy)
+             self._dist_kwargs) = _direct_parts(self._base, policy)
+            self._transforms = (DirectTransforms(env.transform, self._obs_key) if isinstance(env, TransformedEnv)
+                                else None)
+            self._state_keys = tuple(getattr(self._base, "state_keys", ()))
             # InverseCDFCategorical(logits).sample() without building the object: the same draw, once per step
             plain = not self._dist_kwargs
             if plain and self._dist_cls is InverseCDFCategorical and list(self._dist_args) == ["logits"]:
@@ -101,7 +113,7 @@ class TrajectorySampler(SampledSource):
                 self._draw = self._draw_generic
             # A Collector resets its env once when it is built; this backend consumes the env's generator (the
             # uniform start) the same way, which keeps it in step with the Collector's.
-            env.advance_reset_rng()
+            self._base.advance_reset_rng()
             return
         self.collector = Collector(
             env, policy,
@@ -143,8 +155,9 @@ class TrajectorySampler(SampledSource):
         **task). A sub-env whose episode ends before H restarts from the env's reset state, as a Collector's
         auto-reset does (the estimator masks those steps, :func:`~memrl_trl.objectives.valid_mask`).
         """
-        env, H = self.env, self.env.horizon
+        env, H = self._base, self._base.horizon
         bs = env.batch_size
+        policy_input = self._transforms.observation if self._transforms is not None else None
         first = env._reset(None)                       # the env's own start state and task data
         obs = first.get(self._obs_key)
         task = dict(first.get("task").items())          # the task fields, passed to transition by name
@@ -155,7 +168,7 @@ class TrajectorySampler(SampledSource):
         observations, next_observations, actions, rewards, terminals, steps = [], [], [], [], [], []
         outputs: list[list[torch.Tensor]] = [[] for _ in self._out_keys]
         for h in range(H):
-            out = net(obs)
+            out = net(obs if policy_input is None else policy_input(obs))
             out = out if isinstance(out, tuple) else (out,)
             action = draw(out)
             nxt, reward, terminated = transition(obs, action, **task)
@@ -190,19 +203,24 @@ class TrajectorySampler(SampledSource):
                       else torch.zeros(*full, 1, dtype=torch.bool, device=dev))
         false = torch.zeros(*full, 1, dtype=torch.bool, device=dev)
         task_h = {k: v.unsqueeze(t).expand(*bs, H, *v.shape[t:]) for k, v in task.items()}
+        next_obs, obs = torch.stack(next_observations, dim=t), torch.stack(observations, dim=t)
         nxt = TensorDict(
-            {self._obs_key: torch.stack(next_observations, dim=t), "task": {k: v.clone() for k, v in task_h.items()},
+            {self._obs_key: next_obs, **{k: next_obs.clone() for k in self._state_keys},
+             "task": {k: v.clone() for k, v in task_h.items()},
              "elapsed_steps": next_step, "reward": torch.stack(rewards, dim=t), "done": terminated | truncated,
              "terminated": terminated, "truncated": truncated},
             batch_size=full, device=dev,
         )
         out = TensorDict(
-            {self._obs_key: torch.stack(observations, dim=t), "task": {k: v.clone() for k, v in task_h.items()},
+            {self._obs_key: obs, **{k: obs.clone() for k in self._state_keys},
+             "task": {k: v.clone() for k, v in task_h.items()},
              "elapsed_steps": step, "done": false.clone(), "terminated": false.clone(),
              "truncated": false.clone(), "action": torch.stack(actions, dim=t),
              **{key: torch.stack(store, dim=t) for key, store in zip(self._out_keys, outputs)}, "next": nxt},
             batch_size=full, device=dev,
         )
+        if self._transforms is not None:
+            self._transforms.apply(out)
         # the Collector's batches carry no device and name the time dim; so do these
         out.clear_device_()
         out.names = [None] * len(bs) + ["time"]

@@ -14,10 +14,13 @@ this module is the contract in code, and the only place the trainer learns about
 * The task parameters appear in every tensordict under ``("task", <field>)`` (so they are data, as in TorchRL's
   ``PendulumEnv``), and ``observation_spec["task"]`` declares them; its bounds (``Bounded`` specs) are the
   allowed range the trainer checks every task against before anything runs.
-* ``"observation"`` (the policy's input) and ``"action"`` keys; reward under ``("next", "reward")`` with a trailing
-  dim 1; the three done keys. ``horizon``: the maximum episode length H. One batch is one episode per sub-env
-  of at most H steps: ``[tasks, trajectories, time]``. Episodes may end early (``terminated``); the estimator
-  masks every step after the first done (collectors auto-reset and keep stepping a new episode).
+* ``"observation"`` (the policy's input) and ``"action"`` keys; ``_step`` never reads its state from
+  ``"observation"``, which the run's env transforms (``env.transforms``, :mod:`memrl_trl.envs.transforms`) may rewrite:
+  it keeps the state under other keys (as TorchRL's ``PendulumEnv`` keeps ``th``/``thdot``) or inside; reward under
+  ``("next", "reward")`` with a trailing dim 1; the three done keys. ``horizon``: the maximum episode length H. One
+  batch is one episode per sub-env of at most H steps: ``[tasks, trajectories, time]``. Episodes may end early
+  (``terminated``); the estimator masks every step after the first done (collectors auto-reset and keep stepping a new
+  episode).
 * ``_reset`` returns every key for the full batch (TorchRL zero-fills the keys a partial reset leaves out,
   which would silently overwrite task parameters).
 * Randomness: the global torch generator and/or the env's own ``torch.Generator`` at ``env.rng``; both are
@@ -30,7 +33,10 @@ this module is the contract in code, and the only place the trainer learns about
 
 * :class:`SupportsDirectStepping`: ``transition(observation, action, **task) -> (next_observation, reward,
   terminated | None)``, ``advance_reset_rng()`` and ``horizon``: the direct sampler's fast path
-  (``sampler_backend=direct``) for envs whose state is their observation.
+  (``sampler_backend=direct``) for envs whose state is their observation. Such an env keeps a copy of that
+  state under keys of its own, named in an optional ``state_keys`` (the grid and the point: ``("position",)``),
+  which ``_step`` reads instead of ``"observation"``, so that an observation transform (``ObservationNorm``)
+  changes what the policy sees and never the dynamics; the direct sampler writes those keys too.
 * :class:`SupportsExactModel`: ``exact_model(gamma)``, a :class:`TabularModel` with exact J_i, ∇J_i and J*_i
   (``evaluator=exact``, ``exact=true``).
 * :class:`SupportsTaskValidation`: ``validate_tasks(tasks)``, family checks beyond the spec's bounds (the grid:

@@ -66,11 +66,13 @@ class GridNavigationEnv(EnvBase):
         check_actions: check at every step that actions are integer indices in 0..4 (one reduction and, on
             a GPU, one host sync per step); samplers whose actions are valid by construction may turn it off.
 
-    Keys: ``"observation"`` (float32 (x, y)), ``("task", "goal")``, ``"elapsed_steps"`` (int64 ``[..., 1]``, the
-    steps taken in the episode: 0 at reset, H at truncation); action ``"action"`` (int64 index 0..4); reward
-    ``("next", "reward")`` of shape ``[..., 1]``. No key is one that TorchRL's standard transforms write
-    (``StepCounter``'s ``"step_count"``, ``RewardSum``'s ``"episode_reward"``, ``InitTracker``'s ``"is_init"``),
-    so wrapping the env in them adds their keys beside its own.
+    Keys: ``"observation"`` (float32 (x, y), the policy's input), ``"position"`` (the same cell: the state that
+    ``_step`` reads, so that an observation transform such as ``ObservationNorm`` changes what the policy sees and never
+    the dynamics, as TorchRL's ``PendulumEnv`` keeps ``th``/``thdot``), ``("task", "goal")``, ``"elapsed_steps"`` (int64
+    ``[..., 1]``, the steps taken in the episode: 0 at reset, H at truncation); action ``"action"`` (int64 index 0..4);
+    reward ``("next", "reward")`` of shape ``[..., 1]``. No key is one that TorchRL's standard transforms write
+    (``StepCounter``'s ``"step_count"``, ``RewardSum``'s ``"episode_reward"``, ``InitTracker``'s ``"is_init"``), so
+    wrapping the env in them adds their keys beside its own.
 
     >>> env = GridNavigationEnv(num_tasks=3, num_trajectories=10, horizon=20)
     >>> env.set_task(TensorDict(goal=torch.tensor([[4, 4], [-4, 3], [2, -4]]), batch_size=[3]))
@@ -118,6 +120,7 @@ class GridNavigationEnv(EnvBase):
         cell = Bounded(low=-s, high=s, shape=(*bs, 2), dtype=torch.float32, device=dev)
         self.observation_spec = Composite(
             observation=cell,
+            position=cell.clone(),
             task=Composite(goal=cell.clone(), shape=bs, device=dev),
             elapsed_steps=Bounded(0, self.horizon, shape=(*bs, 1), dtype=torch.int64, device=dev),
             shape=bs, device=dev,
@@ -179,6 +182,9 @@ class GridNavigationEnv(EnvBase):
         plot_run(history, figures, self.size)
 
     # ---- EnvBase hooks --------------------------------------------------------------------------
+    #: the keys that hold the state (copies of the untransformed observation), which the direct sampler writes too
+    state_keys = ("position",)
+
     def _set_seed(self, seed: int | None) -> None:
         self.rng = torch.Generator()
         if seed is not None:
@@ -209,7 +215,8 @@ class GridNavigationEnv(EnvBase):
         else:
             obs = self.start_cell.expand(*bs, 2).clone()
         return TensorDict(
-            observation=obs,
+            observation=obs.clone(),
+            position=obs,
             task=TensorDict(goal=self.goals.unsqueeze(1).expand(*bs, 2).clone(), batch_size=bs, device=self.device),
             elapsed_steps=torch.zeros(*bs, 1, dtype=torch.int64, device=self.device),
             batch_size=bs, device=self.device,
@@ -255,11 +262,13 @@ class GridNavigationEnv(EnvBase):
         if self.check_actions:
             self._check_actions(action)
         goal = tensordict["task", "goal"]
-        obs, reward, _ = self.transition(tensordict["observation"], action, goal)
+        # the state is "position", never "observation", which transforms may rewrite (state_keys)
+        obs, reward, _ = self.transition(tensordict["position"], action, goal)
         elapsed_steps = tensordict["elapsed_steps"] + 1
         truncated = elapsed_steps >= self.horizon
         return TensorDict(
-            observation=obs,
+            observation=obs.clone(),
+            position=obs,
             # the sub-tensordict carries the device too: otherwise the outer constructor converts it at every step
             task=TensorDict(goal=goal, batch_size=tensordict.batch_size, device=self.device),
             elapsed_steps=elapsed_steps,

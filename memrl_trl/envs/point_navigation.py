@@ -68,9 +68,11 @@ class PointNavigationEnv(EnvBase):
         device: torch device.
         seed: seed of ``self.rng``, the generator ``sample_tasks`` draws from when given none.
 
-    Keys: ``"observation"`` (float32 position (x, y)), ``("task", "goal")`` (float32 (x, y)), ``"elapsed_steps"``
-    (int64, ``[..., 1]``); action ``"action"`` (float32 ``[..., 2]``); reward ``("next", "reward")`` ``[..., 1]``;
-    ``"done"``, ``"terminated"``, ``"truncated"`` (bool ``[..., 1]``).
+    Keys: ``"observation"`` (float32 position (x, y), the policy's input), ``"position"`` (the same position: the state
+    that ``_step`` reads, so that an observation transform such as ``ObservationNorm`` changes what the policy sees and
+    never the dynamics, as TorchRL's ``PendulumEnv`` keeps ``th``/``thdot``), ``("task", "goal")`` (float32 (x, y)),
+    ``"elapsed_steps"`` (int64, ``[..., 1]``); action ``"action"`` (float32 ``[..., 2]``); reward ``("next", "reward")``
+    ``[..., 1]``; ``"done"``, ``"terminated"``, ``"truncated"`` (bool ``[..., 1]``).
 
     >>> env = PointNavigationEnv(num_tasks=4, num_trajectories=20, horizon=100, seed=0)
     >>> env.set_task(env.sample_tasks())
@@ -116,6 +118,7 @@ class PointNavigationEnv(EnvBase):
         position = Unbounded(shape=(*bs, 2), dtype=torch.float32, device=dev)
         self.observation_spec = Composite(
             observation=position,
+            position=position.clone(),
             task=Composite(goal=position.clone(), shape=bs, device=dev),
             elapsed_steps=Bounded(0, self.horizon, shape=(*bs, 1), dtype=torch.int64, device=dev),
             shape=bs, device=dev,
@@ -187,6 +190,9 @@ class PointNavigationEnv(EnvBase):
         if seed is not None:
             self.rng.manual_seed(seed)
 
+    #: the keys that hold the state (copies of the untransformed observation), which the direct sampler writes too
+    state_keys = ("position",)
+
     def advance_reset_rng(self) -> None:
         """Consume the env's generator as one reset does: nothing, since every episode starts at the origin.
 
@@ -197,6 +203,7 @@ class PointNavigationEnv(EnvBase):
         bs = self.batch_size
         return TensorDict(
             observation=torch.zeros(*bs, 2, device=self.device),
+            position=torch.zeros(*bs, 2, device=self.device),
             task=TensorDict(goal=self.goals.unsqueeze(1).expand(*bs, 2).clone(), batch_size=bs, device=self.device),
             elapsed_steps=torch.zeros(*bs, 1, dtype=torch.int64, device=self.device),
             batch_size=bs, device=self.device,
@@ -235,7 +242,8 @@ class PointNavigationEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         goal = tensordict["task", "goal"]
-        obs, reward, terminated = self.transition(tensordict["observation"], tensordict["action"], goal)
+        # the state is "position", never "observation", which transforms may rewrite (state_keys)
+        obs, reward, terminated = self.transition(tensordict["position"], tensordict["action"], goal)
         elapsed_steps = tensordict["elapsed_steps"] + 1
         truncated = elapsed_steps >= self.horizon
         if terminated is None:
@@ -243,7 +251,8 @@ class PointNavigationEnv(EnvBase):
         else:
             done = terminated | truncated
         return TensorDict(
-            observation=obs,
+            observation=obs.clone(),
+            position=obs,
             # the sub-tensordict carries the device too: otherwise the outer constructor converts it
             task=TensorDict(goal=goal, batch_size=tensordict.batch_size, device=self.device),
             elapsed_steps=elapsed_steps,

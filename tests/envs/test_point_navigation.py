@@ -96,9 +96,9 @@ def test_step_post_processing_shortcut_equals_envbase():
 def test_transition_is_the_step(tol):
     env = PointNavigationEnv(2, 5, horizon=4, goals=GOALS, goal_tolerance=tol)
     td = env.reset().set("action", 0.2 * torch.randn(2, 5, 2))
-    td["observation"] = 0.3 * torch.randn(2, 5, 2)
+    td["position"] = 0.3 * torch.randn(2, 5, 2)                 # the state _step reads (not "observation")
     nxt = env._step(td)
-    obs, reward, terminated = env.transition(td["observation"], td["action"], td["task", "goal"])
+    obs, reward, terminated = env.transition(td["position"], td["action"], td["task", "goal"])
     assert torch.equal(obs, nxt["observation"]) and torch.equal(reward, nxt["reward"])
     if tol is None:
         assert terminated is None and not nxt["terminated"].any()
