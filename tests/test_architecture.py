@@ -33,10 +33,12 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "memrl_trl"
 
-#: modules of memrl_trl/envs/ that every family shares (the contract, the task samplers, the package inits);
-#: every *other* module under memrl_trl/envs/ is a family module (grid_navigation, point_navigation, locomotion,
-#: metaworld, gym_*, grid_actions, plots.*), found from the files so a new family is covered without an edit here
-SHARED_ENV_MODULES = {"memrl_trl.envs", "memrl_trl.envs.family", "memrl_trl.envs.tasks", "memrl_trl.envs.plots"}
+#: modules of memrl_trl/envs/ that every family shares (the contract, the task samplers, the env transforms, the
+#: package inits); every *other* module under memrl_trl/envs/ is a family module (grid_navigation, point_navigation,
+#: locomotion, metaworld, gym_*, grid_actions, plots.*), found from the files so a new family is covered without an
+#: edit here
+SHARED_ENV_MODULES = {"memrl_trl.envs", "memrl_trl.envs.family", "memrl_trl.envs.tasks", "memrl_trl.envs.transforms",
+                      "memrl_trl.envs.plots"}
 #: packages whose modules may import family modules: the envs themselves and the grid's tabular model
 FAMILY_IMPORTERS = ("memrl_trl.envs", "memrl_trl.exact")
 #: (importer, family module) -> why it is allowed; empty today. An entry needs a reason and, if temporary, an issue.

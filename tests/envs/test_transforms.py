@@ -284,3 +284,44 @@ def test_no_transforms_builds_the_bare_family_env():
     finally:
         parts.close()
 
+
+
+def test_the_usage_docs_example_builds_on_the_direct_backend():
+    import re
+
+    from omegaconf import OmegaConf, open_dict
+
+    from tests.helpers import ROOT
+
+    section = (ROOT / "docs" / "usage.md").read_text().split("### Transforms", 1)[1]
+    example = OmegaConf.create(re.search(r"```yaml\n(.*?)```", section, re.S).group(1))
+    cfg = compose_cfg([*FAMILY_CONFIGS["grid"], "sampler_backend=direct", "algo.meta_batch_size=2"])
+    with open_dict(cfg):
+        cfg.env.transforms = example.transforms
+    parts = build(cfg)
+    try:
+        assert [type(t) for t in parts.train_env.transform] == [StepCounter, RewardSum, ObservationNorm, RewardScaling]
+        batch = parts.train_sampler.sample()
+        torch.testing.assert_close(batch["observation"], 10.0 * batch["position"])
+    finally:
+        parts.close()
+
+
+@pytest.mark.parametrize("backend", ["collector", "direct"])
+def test_a_run_with_transforms_trains_and_checkpoints_its_envs_generators(tmp_path, backend):
+    import math
+
+    from memrl_trl import trainer
+    from memrl_trl.envs.family import SupportsFigures, random_generators
+    from tests.helpers import TINY
+
+    cfg = compose_cfg([*TINY, "evaluator=sampled", f"sampler_backend={backend}", ALL_FIVE])
+    summary = trainer.train(cfg, tmp_path)
+    assert math.isfinite(summary[summary["headline_metric"]])
+    assert (tmp_path / "checkpoints" / "last.pt").exists()
+    parts = build(cfg)
+    try:       # the family's own generator (the uniform start) is what a checkpoint saves and a resume restores
+        assert random_generators(parts.train_env) == [parts.train_env.base_env.rng]
+        assert isinstance(parts.eval_env, SupportsFigures)
+    finally:
+        parts.close()
