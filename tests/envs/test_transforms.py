@@ -172,26 +172,39 @@ def _batches(backend, family, tol=None, n=2):
     torch.manual_seed(0)
     transforms = [StepCounter(), RewardScaling(loc=0.5, scale=REWARD_SCALE), RewardSum(), DoubleToFloat(),
                   ObservationNorm(loc=0.1, scale=3.0, in_keys=["observation"], standard_normal=True)]
+    streams = None
     if family == "grid":
         goals = torch.tensor([[1, 1], [2, -3], [0, 4]])
         env = GridNavigationEnv(num_tasks=3, num_trajectories=4, horizon=6, start="uniform", goals=goals, seed=1)
         actor = make_policy(hidden=8, seed=0)
+    elif family == "half_cheetah_vel":     # the simulator keeps the state; its direct step reads only the action
+        from memrl_trl.streams import TaskStreams
+
+        goals = torch.tensor([[0.5], [1.0], [1.5]])
+        env = HalfCheetahVelEnv(num_tasks=3, num_trajectories=2, horizon=5, seed=1,
+                                tasks=TensorDict(velocity=goals, batch_size=[3]))
+        actor = make_gaussian_policy(obs_dim=17, action_dim=6, hidden=8, seed=0)
+        streams = TaskStreams(seed=3, slots=3)
     else:
         goals = torch.tensor([[0.15, 0.0], [-0.1, 0.2], [0.0, -0.05]])
         env = PointNavigationEnv(num_tasks=3, num_trajectories=4, horizon=12, goal_tolerance=tol, goals=goals)
         actor = make_gaussian_policy(hidden=8, seed=0, init_std=0.3)
-    sampler = TrajectorySampler(transformed_family_env(env, transforms), actor, backend=backend)
+    sampler = TrajectorySampler(transformed_family_env(env, transforms), actor, backend=backend, streams=streams)
     theta = stack_params(TensorDict.from_module(actor).data, 3).apply(lambda p: p + 0.3 * torch.randn_like(p))
+    field = "velocity" if family == "half_cheetah_vel" else "goal"
     out = []
     for k in range(n):
+        if streams is not None:
+            streams.begin(k, 1)
         if k == 1:
-            sampler.set_tasks(TensorDict(goal=goals.flip(0), batch_size=[3]))
+            sampler.set_tasks(TensorDict({field: goals.flip(0)}, batch_size=[3]))
         out.append(sampler.sample(theta))
     sampler.close()
     return out
 
 
-@pytest.mark.parametrize(("family", "tol"), [("grid", None), ("point_navigation", None), ("point_navigation", 0.2)])
+@pytest.mark.parametrize(("family", "tol"), [("grid", None), ("point_navigation", None), ("point_navigation", 0.2),
+                                            ("half_cheetah_vel", None)])
 def test_the_direct_backend_applies_the_transforms_as_the_collector_does(family, tol):
     ended_early = 0
     for a, b in zip(_batches("collector", family, tol), _batches("direct", family, tol)):
