@@ -50,6 +50,10 @@ sampler_backend: collector # collector (TorchRL Collector) or direct: the same b
 num_threads: 1             # torch.set_num_threads: the paper-size nets gain nothing from a second thread,
                            # which stalls whenever the other core is busy (benchmarks/results/throughput.md);
                            # null keeps torch's default
+trust_targets: []          # modules of yours (or single targets) that the saved config of a run this command resumes
+                           # may name, beyond memrl_trl, torch.optim/nn/distributions, torchrl and tensordict
+                           # (memrl_trl/trust.py); e.g. 'trust_targets=[mymodule]'. Read from this command only,
+                           # never from a checkpoint; a target this command's own config names is trusted anyway
 
 hydra:
   run:

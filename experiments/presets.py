@@ -231,8 +231,9 @@ def plan(preset: str, algos: list[str], extra: list[str], T: int | None) -> tupl
 
 # keys that may differ between a cached run and the job without making the run another experiment: a run
 # trained for fewer iterations is continued from its checkpoint (as _common.run_trainings does); on_nonfinite only
-# acts on a run that diverged, which then has no result to reuse
-RESUMABLE = {"iterations", "eval_interval", "checkpoint_interval", "progress", "resume", "on_nonfinite"}
+# acts on a run that diverged, which then has no result to reuse; trust_targets only says what a resume may read
+RESUMABLE = {"iterations", "eval_interval", "checkpoint_interval", "progress", "resume", "on_nonfinite",
+             "trust_targets"}
 
 
 def changed_settings(out: Path, overrides: list[str]) -> list[str]:
@@ -243,12 +244,17 @@ def changed_settings(out: Path, overrides: list[str]) -> list[str]:
     from omegaconf import OmegaConf
 
     from memrl_trl.checkpoint import load_checkpoint
+    from memrl_trl.trust import check_saved_config, config_targets, trust_names
 
     ckpt = out / "checkpoints" / "last.pt"
     if not ckpt.exists():
         return []
     saved = load_checkpoint(ckpt).get("config", {})
-    now = OmegaConf.to_container(compose(overrides), resolve=True)
+    job = compose(overrides)
+    # nothing here builds the saved config, but a cached run that names code the job does not is not one this
+    # script wrote: stop and say so rather than retrain over it (resume would refuse it the same way)
+    check_saved_config(saved, str(ckpt), trust=trust_names(job.get("trust_targets")), chosen=config_targets(job))
+    now = OmegaConf.to_container(job, resolve=True)
     return sorted(k for k in set(saved) | set(now) if k not in RESUMABLE and saved.get(k) != now.get(k))
 
 

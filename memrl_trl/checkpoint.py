@@ -29,10 +29,13 @@ import re
 import sys
 import tempfile
 import zipfile
+from collections.abc import Iterable
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+
+from memrl_trl.trust import UntrustedTarget, check_saved_config, trust_names
 
 __all__ = ["FORMAT_VERSION", "CheckpointError", "convert_checkpoint", "load_checkpoint", "pickle_globals",
            "remove_stale_temp_files", "save_checkpoint"]
@@ -312,7 +315,8 @@ def load_checkpoint(path: str | os.PathLike, map_location=None) -> dict:
 # format 1 -> format 2
 
 
-def convert_checkpoint(path: str | os.PathLike, out: str | os.PathLike | None = None, *, trust: bool = False) -> Path:
+def convert_checkpoint(path: str | os.PathLike, out: str | os.PathLike | None = None, *, trust: bool = False,
+                       trust_targets: Iterable[str] = ()) -> Path:
     """Rewrite a checkpoint of format 1 (pickled TensorDicts) in format 2, once, for a file you trust.
 
     Format-1 files are unpickled with ``torch.load(weights_only=True)`` allowing, beyond torch's tensors, only
@@ -323,12 +327,16 @@ def convert_checkpoint(path: str | os.PathLike, out: str | os.PathLike | None = 
         path: the checkpoint, or a run directory (its ``checkpoints/last.pt``).
         out: where to write the converted checkpoint; defaults to ``path`` itself (replaced atomically).
         trust: must be True: you vouch for the file's origin.
+        trust_targets: modules beyond the package's own that the saved config may name
+            (:func:`~memrl_trl.trust.check_saved_config`): ``--trust`` vouches for the pickle, not for the code
+            that rebuilding the run would call, so the config is checked as every loader checks it.
 
     Returns:
         the path written.
 
     Raises:
         CheckpointError: ``trust`` is not set, or the file names globals that format-1 checkpoints never held.
+        UntrustedTarget: the saved config names a target that is not trusted; nothing was written.
     """
     path = Path(path)
     if path.is_dir():
@@ -356,6 +364,8 @@ def convert_checkpoint(path: str | os.PathLike, out: str | os.PathLike | None = 
             state = torch.load(path, weights_only=True)
         if not isinstance(state, dict) or "algo" not in state:
             raise CheckpointError(f"{path} does not hold a run's state (no 'algo' entry); nothing was written.")
+    if "config" in state:
+        check_saved_config(state["config"], str(path), trust=trust_names(trust_targets))
     save_checkpoint(state, out)
     log.info("wrote %s in checkpoint format %d", out, FORMAT_VERSION)
     return out
@@ -371,13 +381,18 @@ def main(argv: list[str] | None = None) -> None:
     conv.add_argument("out", type=Path, nargs="?", default=None, help="where to write it (default: over PATH)")
     conv.add_argument("--trust", action="store_true",
                       help="required: the conversion unpickles the file's TensorDicts; use it on trusted files only")
+    conv.add_argument("--trust-target", action="append", default=[], metavar="NAME",
+                      help="a module (or target) of yours that the saved config may name (repeatable)")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] %(message)s")
     if not args.trust:
         parser.error(f"convert unpickles the TensorDict objects of {args.path}; run it only on a file you trust, "
                      "and say so with --trust.")
     try:
-        convert_checkpoint(args.path, args.out, trust=True)
+        convert_checkpoint(args.path, args.out, trust=True, trust_targets=trust_names(args.trust_target,
+                                                                                      "--trust-target"))
+    except UntrustedTarget as err:          # refused input: memrl_trl.cli.EXIT_REFUSED (2; a support module
+        parser.exit(2, f"error: {err}\n")   # imports no part of the CLI)
     except (CheckpointError, FileNotFoundError) as err:
         parser.exit(1, f"error: {err}\n")
 

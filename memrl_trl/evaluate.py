@@ -25,6 +25,12 @@ Overrides:
   adapted by this run's algorithm), ``eval.seed`` (the run's seed), ``eval.out`` (``RUN_DIR/eval``),
   ``eval.name`` (``adaptation_curve``).
 
+The saved config is a recipe that rebuilding the run hands to Hydra, so it is checked first
+(:mod:`memrl_trl.trust`): its targets (``_target_``) may name the package, ``torch.optim``, ``torch.nn``,
+``torch.distributions``, ``torchrl`` and ``tensordict`` only; ``--trust-target NAME`` (repeatable) trusts a module
+of yours (``--trust-target mymodule`` admits ``mymodule.Env``). Anything else is refused with exit code 2, naming
+the key and the target, before anything is built.
+
 Writes ``<eval.out>/<eval.name>.json`` and ``.png`` and returns the JSON dict: ``tasks`` holds every task field
 (:func:`~memrl_trl.envs.family.flat_task_fields`); ``goals`` (the first field: the grid's goals), ``goals_set`` and
 the ``*_per_goal`` / ``*_min_over_goals`` keys keep the names that result readers use, one entry per task.
@@ -37,6 +43,7 @@ from __future__ import annotations
 import logging
 import os
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 
 import torch
@@ -46,10 +53,12 @@ from tensordict import TensorDict, TensorDictBase
 from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.checkpoint import load_checkpoint
 from memrl_trl.cli import CONFIG_DIR as CONF_DIR  # the packaged configs in a wheel install
+from memrl_trl.cli import EXIT_REFUSED
 from memrl_trl.envs.family import as_tasks, flat_task_fields
 from memrl_trl.evaluators import adaptation_iterates, curve_points
 from memrl_trl.rundir import write_json
 from memrl_trl.stats import mean_ci95
+from memrl_trl.trust import UntrustedTarget, check_saved_config, trust_names
 from memrl_trl.validation import NonFiniteError
 
 __all__ = ["adaptation_curve", "evaluate_run", "load_run", "load_w", "main", "parse_overrides", "random_init"]
@@ -155,8 +164,14 @@ def _apply_overrides(cfg: DictConfig, overrides: list[str]) -> DictConfig:
     return cfg
 
 
-def load_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> tuple[DictConfig, dict]:
-    """The run's config (with ``overrides`` applied) and its checkpoint state."""
+def load_run(run_dir: str | os.PathLike, overrides: list[str] = (), *,
+             trust_targets: Iterable[str] = ()) -> tuple[DictConfig, dict]:
+    """The run's config (with ``overrides`` applied) and its checkpoint state.
+
+    The saved config is checked before anything uses it (:func:`~memrl_trl.trust.check_saved_config`): it may name
+    targets under the package and the libraries it builds on, and under the names in ``trust_targets`` only;
+    otherwise :class:`~memrl_trl.trust.UntrustedTarget` is raised. ``overrides`` are the caller's own choice.
+    """
     ckpt = Path(run_dir) / "checkpoints" / "last.pt"
     if not ckpt.exists():
         raise FileNotFoundError(f"{ckpt} not found: pass the directory of a run made by train.py "
@@ -164,6 +179,7 @@ def load_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> tuple[Dic
     state = load_checkpoint(ckpt)
     if "config" not in state or "algo" not in state or "w" not in state["algo"]:
         raise ValueError(f"{ckpt} does not hold a run's 'config' and 'algo' state with 'w'.")
+    check_saved_config(state["config"], str(ckpt), trust=trust_names(trust_targets))
     cfg = _apply_overrides(OmegaConf.create(state["config"]), list(overrides))
     return cfg, state
 
@@ -204,8 +220,13 @@ def _aggregate(curves: torch.Tensor, metric: str) -> dict:
     }
 
 
-def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
-    """Adaptation curves of the run in ``run_dir``; writes JSON and a figure (see the module docstring)."""
+def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = (), *, trust_targets: Iterable[str] = ()) -> dict:
+    """Adaptation curves of the run in ``run_dir``; writes JSON and a figure (see the module docstring).
+
+    ``trust_targets``: modules (or targets) beyond the package's own whose targets the saved configs of
+    ``run_dir`` and of ``eval.init=OTHER_RUN`` may name (:func:`load_run`); raises
+    :class:`~memrl_trl.trust.UntrustedTarget` for any other before anything is built.
+    """
     from hydra.utils import instantiate
 
     from memrl_trl.build import build
@@ -214,7 +235,7 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
     run_overrides, opts = parse_overrides(list(overrides))
     if opts["evaluator"] is not None:
         run_overrides.append(f"evaluator={opts['evaluator']}")
-    cfg, state = load_run(run_dir, run_overrides)
+    cfg, state = load_run(run_dir, run_overrides, trust_targets=trust_targets)
     if "evaluator" not in cfg:      # a run from before evaluators were configurable: exact, as it was then
         cfg.evaluator = OmegaConf.load(CONF_DIR / "evaluator" / "exact.yaml")
     seed = int(cfg.seed if opts["seed"] is None else opts["seed"])
@@ -239,7 +260,7 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
     elif init == "random":
         w0 = None
     else:
-        _, other = load_run(init)
+        _, other = load_run(init, trust_targets=trust_targets)
         w0 = other["algo"]["w"]
 
     env = instantiate(cfg.env)(num_tasks=len(tasks), seed=seed + 2)
@@ -294,18 +315,40 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
     return result
 
 
+def _trust_flags(argv: list[str]) -> tuple[list[str], list[str]]:
+    """``--trust-target NAME`` / ``--trust-target=NAME`` (repeatable, anywhere) split off the other arguments."""
+    rest, names, args = [], [], iter(argv)
+    for arg in args:
+        if arg == "--trust-target":
+            name = next(args, None)
+            if name is None:
+                raise ValueError("--trust-target needs a module or target name, e.g. --trust-target mymodule.")
+            names.append(name)
+        elif arg.startswith("--trust-target="):
+            names.append(arg.split("=", 1)[1])
+        else:
+            rest.append(arg)
+    return rest, names
+
+
 def main(argv: list[str] | None = None) -> dict:
     argv = sys.argv[1:] if argv is None else argv
+    argv, trusted = _trust_flags(list(argv))
     if not argv or argv[0] in ("-h", "--help"):
         sys.stderr.write(__doc__.split("\n\n>>>")[0] + "\n")
         raise SystemExit(0 if argv else 2)
     logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s")
-    return evaluate_run(argv[0], argv[1:])
+    return evaluate_run(argv[0], argv[1:], trust_targets=trust_names(trusted, "--trust-target"))
 
 
 if __name__ == "__main__":
     try:
         main()
+    except UntrustedTarget as err:          # a shared run dir naming code nobody trusted: refused input
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        sys.stderr.write(f"error: {err}\n")
+        sys.exit(EXIT_REFUSED)
     except (ValueError, FileNotFoundError, NonFiniteError) as err:     # CheckpointError is a ValueError
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise

@@ -27,6 +27,7 @@ from memrl_trl.envs.family import SupportsFigures, flat_task_fields, random_gene
 from memrl_trl.interrupts import RunInterrupted, Signals, SignalStop
 from memrl_trl.plotting import plot_inner_step_curves, plot_learning_curve
 from memrl_trl.rundir import config_changes, describe_changes, write_json
+from memrl_trl.trust import UntrustedTarget, check_saved_config
 from memrl_trl.validation import NonFiniteError, all_finite, check_evaluation, describe_nonfinite
 
 if TYPE_CHECKING:
@@ -71,9 +72,13 @@ def check_layout(state, path: Path) -> None:
                               f"by another tool, or by hand. {_AFRESH}")
 
 
-def read_checkpoint(path: Path, shard: TaskShard, resume: bool) -> dict | None:
+def read_checkpoint(path: Path, shard: TaskShard, resume: bool, trust: tuple[str, ...] = (),
+                    chosen: frozenset[str] = frozenset()) -> dict | None:
     """The checkpoint to resume from (``None``: start afresh), read and checked by rank 0 and handed to every
-    process, so that the other processes need not see rank 0's files (multi-node jobs); a refusal reaches all."""
+    process, so that the other processes need not see rank 0's files (multi-node jobs); a refusal reaches all.
+
+    Its saved config must name trusted targets only (:func:`~memrl_trl.trust.check_saved_config` with ``trust``,
+    the command's ``trust_targets``, and ``chosen``, the targets of the command's own config)."""
     found = None
     if shard.is_writer and resume and path.exists():
         try:
@@ -82,14 +87,17 @@ def read_checkpoint(path: Path, shard: TaskShard, resume: bool) -> dict | None:
             except CheckpointError as err:
                 raise CheckpointError(f"{err} {_AFRESH}") from None
             check_layout(state, path)
+            check_saved_config(state["config"], str(path), trust=trust, chosen=chosen)
             found = ("state", state)
         except CheckpointError as err:
             found = ("refused", str(err))
+        except UntrustedTarget as err:
+            found = ("untrusted", f"{err} {_AFRESH}")
     found = shard.broadcast(found)
     if found is None:
         return None
-    if found[0] == "refused":
-        raise CheckpointError(found[1])
+    if found[0] in ("refused", "untrusted"):
+        raise (CheckpointError if found[0] == "refused" else UntrustedTarget)(found[1])
     return found[1]
 
 

@@ -16,7 +16,9 @@ What a run guarantees:
   evaluation, every ``checkpoint_interval`` iterations, at the end and on an interrupt) and ends with the same w
   as an uninterrupted run. The metrics then hold every step exactly once, ``wall_time_s`` is the total over the
   segments, and ``config_history.json`` records every segment with the values it changed. A checkpoint that is
-  corrupt, foreign or does not fit the config is refused with the file, the mismatch and the fix. A fresh start
+  corrupt, foreign or does not fit the config is refused with the file, the mismatch and the fix, and so is one
+  whose saved config names a ``_target_`` nobody trusted (:mod:`memrl_trl.trust`; ``trust_targets=[mymodule]``
+  trusts a module of yours, and a target this command's own config names is trusted). A fresh start
   (``resume=false``, or no checkpoint) moves an earlier run's outputs to ``previous/<time>/``.
 * Interrupts: SIGINT (Ctrl-C) and SIGTERM only set a flag, read between the pieces of an iteration, so they
   never land inside a computation; the run then saves the last complete iteration and raises
@@ -59,6 +61,7 @@ from memrl_trl.objectives.policy_gradient import sampled_return
 from memrl_trl.run_state import CHECKPOINT, MAX_PER_TASK_LOGS, Run, log_evaluation, read_checkpoint
 from memrl_trl.rundir import RunLock, archive_outputs, clean_temp_files, truncate_csv_logs
 from memrl_trl.streams import PHASES
+from memrl_trl.trust import config_targets, trust_names
 from memrl_trl.validation import NonFiniteError, check_run_config, check_step
 
 #: ``build`` is re-exported: ``from memrl_trl.trainer import train, build`` is the documented entry point
@@ -84,6 +87,8 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
         ConfigError: (a ``ValueError``) a config value out of range, before anything is written.
         RunDirBusy: another run holds the run directory.
         CheckpointError: the checkpoint to resume from is corrupt, foreign or does not fit the config.
+        UntrustedTarget: (a ``ValueError``) the checkpoint's saved config names a target that is neither trusted
+            (``cfg.trust_targets``, :mod:`memrl_trl.trust`) nor named by ``cfg`` itself; nothing was built.
         NonFiniteError: the run diverged (see the module docstring); the checkpoint holds the last finite state.
         RunInterrupted: SIGINT or SIGTERM (a ``KeyboardInterrupt``); the last complete iteration was saved.
         ProcessGroupLost: (several processes) another process of the job died; rank 0 saved the last complete
@@ -128,7 +133,9 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
     writer = shard.is_writer
     if writer:
         clean_temp_files(out)
-    state = read_checkpoint(out / CHECKPOINT, shard, cfg.resume)
+    # the saved config is read from disk: its targets must be trusted, or named by this command's own config
+    state = read_checkpoint(out / CHECKPOINT, shard, cfg.resume, trust=trust_names(cfg.get("trust_targets")),
+                            chosen=config_targets(cfg))
     p = assemble(cfg, shard)
     run = Run(p, out, OmegaConf.to_container(cfg, resolve=True))
     algo, evaluator = p.algo, p.evaluator

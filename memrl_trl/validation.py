@@ -24,6 +24,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from memrl_trl.loggers import check_logger
+from memrl_trl.trust import trust_names
 
 __all__ = ["ConfigError", "NonFiniteError", "ON_NONFINITE", "all_finite", "check_device", "check_evaluation",
            "check_run_config", "check_step", "describe_nonfinite", "nonfinite_entries"]
@@ -89,16 +90,21 @@ def check_run_config(cfg: DictConfig) -> None:
     with ``num_trajectories`` and ``horizon``), ``eval_interval``, ``checkpoint_interval`` (integers >= 1),
     ``seed`` (an integer in [0, 2^31 - 1]), ``gamma`` (in (0, 1]), ``num_threads`` (null or an integer >= 1),
     ``device`` and ``env.device`` (cpu, cuda, cuda:<i>), ``resume``, ``progress``, ``exact`` (booleans),
-    ``on_nonfinite`` (stop or skip), ``algo.meta_batch_size`` (an integer >= 1), ``inner.steps`` (an integer >= 1),
-    ``inner.beta`` (finite, > 0), ``inner.nu`` (finite, >= 0), and every number under ``algo`` and ``inner``
-    (finite). Launched as several processes (``torchrun``, ``WORLD_SIZE`` > 1): at least one task per process
-    (``algo.meta_batch_size`` >= the number of processes) and ``on_nonfinite=stop``.
+    ``on_nonfinite`` (stop or skip), ``trust_targets`` (a list of dotted names), ``algo.meta_batch_size`` (an
+    integer >= 1), ``inner.steps`` (an integer >= 1), ``inner.beta`` (finite, > 0), ``inner.nu`` (finite, >= 0),
+    and every number under ``algo`` and ``inner`` (finite). Launched as several processes (``torchrun``,
+    ``WORLD_SIZE`` > 1): at least one task per process (``algo.meta_batch_size`` >= the number of processes) and
+    ``on_nonfinite=stop``.
 
     Raises:
         ConfigError: the first value out of range (a ``ValueError``).
         ImportError: the configured logger's package is not installed (the message names the extra).
     """
     check_logger(cfg)   # a logger whose package is missing: refused before anything is written
+    try:
+        trust_names(cfg.get("trust_targets"))
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     for key in ("eval_interval", "checkpoint_interval"):
         _integer(key, cfg.get(key), 1)
     _integer("seed", cfg.get("seed"), 0, MAX_SEED)
