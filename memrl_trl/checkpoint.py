@@ -6,12 +6,15 @@ TensorDicts (w) and optimizer states; :func:`save_checkpoint` stores each Tensor
 ``{"__tensordict__": {key: tensor or nested entry}, "batch_size": [...], "device": str | None}`` and
 :func:`load_checkpoint` rebuilds it, so callers save and get back the very objects they had.
 
-Loading is safe for files from anywhere: :func:`load_checkpoint` first lists the globals the archive's pickle
+Unpickling is safe for files from anywhere: :func:`load_checkpoint` first lists the globals the archive's pickle
 names (without unpickling it) and refuses a file that names anything but torch's tensor and storage rebuilders,
 then reads it with ``torch.load(..., weights_only=True)``, which rebuilds allowlisted types only. A crafted file
-whose pickle would run code is refused with an error that names it. Checkpoints written before format 2 pickled
-TensorDict objects; they are refused too, with the fix: ``python -m memrl_trl.checkpoint convert PATH --trust``
-rewrites one in format 2 (see :func:`convert_checkpoint`).
+whose pickle would run code is refused with an error that names it. What the data *says* is another matter: the
+saved ``config`` is a recipe whose ``_target_`` entries Hydra would import and call when the run is rebuilt, so
+every path that builds from it (evaluate, resume, :func:`convert_checkpoint`) first checks it with
+:func:`memrl_trl.trust.check_saved_config`; ``load_checkpoint`` itself returns the data unchecked. Checkpoints
+written before format 2 pickled TensorDict objects; they are refused too, with the fix:
+``python -m memrl_trl.checkpoint convert PATH --trust`` rewrites one in format 2 (see :func:`convert_checkpoint`).
 
 A run interrupted at any moment leaves either the old or the new file, never half of one; a process killed
 mid-write (SIGKILL) can leave a temporary ``last.pt*.tmp`` beside it, which :func:`remove_stale_temp_files`

@@ -36,8 +36,8 @@ class RunsCode:
 
 
 def gadget(marker) -> dict:
-    """The issue's exploit: plain data that Hydra turns into ``torch.load(BytesIO(<pickle>))`` without weights_only,
-    so that instantiating it unpickles :class:`RunsCode`."""
+    """The issue's exploit: plain data that Hydra turns into a call of torch.load on BytesIO(<pickle>) without
+    weights_only, so that instantiating it unpickles :class:`RunsCode`."""
     payload = pickle.dumps(RunsCode(marker)).hex()
     return {"_target_": "torch.load", "weights_only": False,
             "f": {"_target_": "io.BytesIO",
