@@ -179,8 +179,14 @@ def check_saved_config(config, source: str, *, trust: Iterable[str] = (), chosen
     """
     trust = tuple(str(t) for t in trust)
     chosen = frozenset(str(c) for c in chosen)
+    config = _plain(config)
+    if not isinstance(config, Mapping):
+        # OmegaConf.create would parse a string as YAML, with whatever targets it spells: only a mapping is data
+        raise UntrustedTarget(f"refusing to build the run saved in {source}: its config is a "
+                              f"{type(config).__name__}, not a mapping of keys (train.py saves a dict). Nothing was "
+                              f"built.")
     refused, interpolated = [], []
-    for where, node in _walk(_plain(config), ""):
+    for where, node in _walk(config, ""):
         if isinstance(node, Mapping):
             for key in _TARGET_KEYS:
                 if key not in node:

@@ -321,9 +321,7 @@ def test_nested_args_partials_and_lists_are_walked():
                         ("algo.meta_optimizer._args_[1].deep[0]._target_", "io.BytesIO")):
         assert f"{key}: '{target}'" in message
     assert "torch.optim.Adam" not in message
-    # a bare list at the top and a DictConfig are walked the same way
-    with pytest.raises(UntrustedTarget, match=r"\[0\]\._target_: 'os\.system'"):
-        check_saved_config([{"_target_": "os.system"}], "ckpt")
+    # a DictConfig is walked the same way
     with pytest.raises(UntrustedTarget, match=r"a\.b\._target_: 'os\.system'"):
         check_saved_config(OmegaConf.create({"a": {"b": {"_target_": "os.system"}}}), "ckpt")
 
@@ -338,6 +336,15 @@ def test_interpolations_are_refused_since_resolving_them_could_build_a_target(mo
         with pytest.raises(UntrustedTarget, match=rf"{re.escape(key)}: an interpolation"):
             check_saved_config(config, "ckpt")
     check_saved_config({"a": "no interpolation: $HOME {x}"}, "ckpt")
+
+
+@pytest.mark.parametrize("config", ["tasks: {_target_: os.system, _args_: [true]}", ["a"], 3])
+def test_a_saved_config_that_is_no_mapping_is_refused(config):
+    """OmegaConf.create parses a string as YAML: a config saved as one could spell any node."""
+    if isinstance(config, str):
+        assert OmegaConf.create(config).tasks._target_ == "os.system"          # not a vacuous test
+    with pytest.raises(UntrustedTarget, match=rf"its config is a {type(config).__name__}, not a mapping"):
+        check_saved_config(config, "ckpt")
 
 
 def test_dotted_distributions_count_as_targets():
