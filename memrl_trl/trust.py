@@ -47,9 +47,9 @@ DEFAULT_TRUSTED = ("memrl_trl.", "torch.optim.", "torch.nn.", "torch.distributio
 REFUSED_WORDS = ("load", "pickle", "h5", "memmap", "remote", "exec", "system", "popen", "spawn", "import")
 _REFUSED = re.compile("|".join(REFUSED_WORDS), re.IGNORECASE)
 _TARGET_KEYS = ("_target_", "distribution")
-_HOW = ("to trust a module, name it: python -m memrl_trl.evaluate RUN --trust-target {m} (also python -m "
-        "memrl_trl.checkpoint convert), evaluate_run(..., trust_targets=[{m!r}]) in Python, or "
-        "'trust_targets=[{m}]' on train.py's command line when resuming")
+_HOW = ("if {m} is a module of yours whose code you would run, trust it by name: python -m memrl_trl.evaluate RUN "
+        "--trust-target {m} (also python -m memrl_trl.checkpoint convert), evaluate_run(..., "
+        "trust_targets=[{m!r}]) in Python, or 'trust_targets=[{m}]' on train.py's command line when resuming")
 
 
 class UntrustedTarget(ValueError):
@@ -214,7 +214,8 @@ def check_saved_config(config, source: str, *, trust: Iterable[str] = (), chosen
     raise UntrustedTarget(
         f"refusing to build the run saved in {source}: its config names code that is not trusted, which building "
         f"it would import and call: {shown}. Nothing was built. Trusted without asking: targets under "
-        f"{', '.join(DEFAULT_TRUSTED)}; {_HOW.format(m=module)}. Trust only modules whose code you would run.")
+        f"{', '.join(DEFAULT_TRUSTED)}; {_HOW.format(m=module)}. A run from someone else that names torch.load, "
+        f"builtins, os, io or subprocess is an attack, not a module to trust.")
 
 
 def _short(value) -> str:

@@ -370,3 +370,18 @@ def test_trust_names_and_chosen_targets():
         check_saved_config({"env": {"_target_": "mine.Env.other"}}, "ckpt", chosen={"mine.Env"})
     assert "memrl_trl.envs.GridNavigationEnv" in config_targets(compose_cfg(EXACT_TINY))
 
+
+
+def test_every_code_path_that_reads_a_saved_config_checks_it():
+    """A guard for load paths to come: a file of the project that loads a checkpoint and reads its ``config``
+    calls ``check_saved_config`` (or goes through ``evaluate.load_run``, which does)."""
+    files = [p for d in ("memrl_trl", "experiments", "benchmarks", "examples")
+             for p in (ROOT / d).rglob("*.py")] + list(ROOT.glob("*.py")) + list((ROOT / "notebooks").rglob("*.ipynb"))
+    reads_config = re.compile(r"""\[["']config["']\]|\.get\(["']config["']""")
+    checked = []
+    for p in files:
+        text = p.read_text()
+        if "load_checkpoint(" in text.replace("def load_checkpoint(", "") and reads_config.search(text):
+            assert "check_saved_config(" in text, p
+            checked.append(p.relative_to(ROOT).as_posix())
+    assert {"memrl_trl/evaluate.py", "memrl_trl/run_state.py", "experiments/presets.py"} <= set(checked)
