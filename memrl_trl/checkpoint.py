@@ -277,7 +277,8 @@ def load_checkpoint(path: str | os.PathLike, map_location=None) -> dict:
         map_location: passed to ``torch.load`` (e.g. ``"cpu"`` for a run trained on a GPU).
 
     Returns:
-        the saved state, TensorDicts rebuilt (without ``format_version``).
+        the saved state, TensorDicts rebuilt (without ``format_version``). Its ``config`` is data as saved: check
+        it with :func:`memrl_trl.trust.check_saved_config` before building anything from it.
 
     Raises:
         FileNotFoundError: no file at ``path``.

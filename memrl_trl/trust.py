@@ -30,15 +30,12 @@ never honoured: trust comes from the command line or the caller only.
 
 from __future__ import annotations
 
-import logging
 import re
 import types
 from collections.abc import Iterable, Mapping
 
 __all__ = ["DEFAULT_TRUSTED", "REFUSED_WORDS", "UntrustedTarget", "check_saved_config", "config_targets",
            "trust_names"]
-
-log = logging.getLogger(__name__)
 
 #: the dotted-path prefixes whose targets a saved config may name without being trusted explicitly
 DEFAULT_TRUSTED = ("memrl_trl.", "torch.optim.", "torch.nn.", "torch.distributions.", "torchrl.", "tensordict.")
