@@ -6,12 +6,15 @@ TensorDicts (w) and optimizer states; :func:`save_checkpoint` stores each Tensor
 ``{"__tensordict__": {key: tensor or nested entry}, "batch_size": [...], "device": str | None}`` and
 :func:`load_checkpoint` rebuilds it, so callers save and get back the very objects they had.
 
-Loading is safe for files from anywhere: :func:`load_checkpoint` first lists the globals the archive's pickle
+Unpickling is safe for files from anywhere: :func:`load_checkpoint` first lists the globals the archive's pickle
 names (without unpickling it) and refuses a file that names anything but torch's tensor and storage rebuilders,
 then reads it with ``torch.load(..., weights_only=True)``, which rebuilds allowlisted types only. A crafted file
-whose pickle would run code is refused with an error that names it. Checkpoints written before format 2 pickled
-TensorDict objects; they are refused too, with the fix: ``python -m memrl_trl.checkpoint convert PATH --trust``
-rewrites one in format 2 (see :func:`convert_checkpoint`).
+whose pickle would run code is refused with an error that names it. What the data *says* is another matter: the
+saved ``config`` is a recipe whose ``_target_`` entries Hydra would import and call when the run is rebuilt, so
+every path that builds from it (evaluate, resume, :func:`convert_checkpoint`) first checks it with
+:func:`memrl_trl.trust.check_saved_config`; ``load_checkpoint`` itself returns the data unchecked. Checkpoints
+written before format 2 pickled TensorDict objects; they are refused too, with the fix:
+``python -m memrl_trl.checkpoint convert PATH --trust`` rewrites one in format 2 (see :func:`convert_checkpoint`).
 
 A run interrupted at any moment leaves either the old or the new file, never half of one; a process killed
 mid-write (SIGKILL) can leave a temporary ``last.pt*.tmp`` beside it, which :func:`remove_stale_temp_files`
@@ -29,10 +32,13 @@ import re
 import sys
 import tempfile
 import zipfile
+from collections.abc import Iterable
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+
+from memrl_trl.trust import UntrustedTarget, check_saved_config, trust_names
 
 __all__ = ["FORMAT_VERSION", "CheckpointError", "convert_checkpoint", "load_checkpoint", "pickle_globals",
            "remove_stale_temp_files", "save_checkpoint"]
@@ -271,7 +277,8 @@ def load_checkpoint(path: str | os.PathLike, map_location=None) -> dict:
         map_location: passed to ``torch.load`` (e.g. ``"cpu"`` for a run trained on a GPU).
 
     Returns:
-        the saved state, TensorDicts rebuilt (without ``format_version``).
+        the saved state, TensorDicts rebuilt (without ``format_version``). Its ``config`` is data as saved: check
+        it with :func:`memrl_trl.trust.check_saved_config` before building anything from it.
 
     Raises:
         FileNotFoundError: no file at ``path``.
@@ -312,7 +319,8 @@ def load_checkpoint(path: str | os.PathLike, map_location=None) -> dict:
 # format 1 -> format 2
 
 
-def convert_checkpoint(path: str | os.PathLike, out: str | os.PathLike | None = None, *, trust: bool = False) -> Path:
+def convert_checkpoint(path: str | os.PathLike, out: str | os.PathLike | None = None, *, trust: bool = False,
+                       trust_targets: Iterable[str] = ()) -> Path:
     """Rewrite a checkpoint of format 1 (pickled TensorDicts) in format 2, once, for a file you trust.
 
     Format-1 files are unpickled with ``torch.load(weights_only=True)`` allowing, beyond torch's tensors, only
@@ -323,12 +331,16 @@ def convert_checkpoint(path: str | os.PathLike, out: str | os.PathLike | None = 
         path: the checkpoint, or a run directory (its ``checkpoints/last.pt``).
         out: where to write the converted checkpoint; defaults to ``path`` itself (replaced atomically).
         trust: must be True: you vouch for the file's origin.
+        trust_targets: modules beyond the package's own that the saved config may name
+            (:func:`~memrl_trl.trust.check_saved_config`): ``--trust`` vouches for the pickle, not for the code
+            that rebuilding the run would call, so the config is checked as every loader checks it.
 
     Returns:
         the path written.
 
     Raises:
         CheckpointError: ``trust`` is not set, or the file names globals that format-1 checkpoints never held.
+        UntrustedTarget: the saved config names a target that is not trusted; nothing was written.
     """
     path = Path(path)
     if path.is_dir():
@@ -356,6 +368,8 @@ def convert_checkpoint(path: str | os.PathLike, out: str | os.PathLike | None = 
             state = torch.load(path, weights_only=True)
         if not isinstance(state, dict) or "algo" not in state:
             raise CheckpointError(f"{path} does not hold a run's state (no 'algo' entry); nothing was written.")
+    if "config" in state:
+        check_saved_config(state["config"], str(path), trust=trust_names(trust_targets))
     save_checkpoint(state, out)
     log.info("wrote %s in checkpoint format %d", out, FORMAT_VERSION)
     return out
@@ -371,13 +385,18 @@ def main(argv: list[str] | None = None) -> None:
     conv.add_argument("out", type=Path, nargs="?", default=None, help="where to write it (default: over PATH)")
     conv.add_argument("--trust", action="store_true",
                       help="required: the conversion unpickles the file's TensorDicts; use it on trusted files only")
+    conv.add_argument("--trust-target", action="append", default=[], metavar="NAME",
+                      help="a module (or target) of yours that the saved config may name (repeatable)")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] %(message)s")
     if not args.trust:
         parser.error(f"convert unpickles the TensorDict objects of {args.path}; run it only on a file you trust, "
                      "and say so with --trust.")
     try:
-        convert_checkpoint(args.path, args.out, trust=True)
+        convert_checkpoint(args.path, args.out, trust=True, trust_targets=trust_names(args.trust_target,
+                                                                                      "--trust-target"))
+    except UntrustedTarget as err:          # refused input: memrl_trl.cli.EXIT_REFUSED (2; a support module
+        parser.exit(2, f"error: {err}\n")   # imports no part of the CLI)
     except (CheckpointError, FileNotFoundError) as err:
         parser.exit(1, f"error: {err}\n")
 
