@@ -29,6 +29,7 @@ defaults:
   - optional per_algo@_global_: ${experiment}/${algo}
   - optional per_algo@inner: ${experiment}/${inner}_${algo}
   - override hydra/help: memrl   # `train.py --help`: the groups and their options, with examples
+  - override hydra/job_logging: memrl   # no log file from Hydra: the run opens train.log once it holds the lock
 
 seed: 0
 gamma: 0.99                # discount γ of every task's return J_i
@@ -52,11 +53,13 @@ num_threads: 1             # torch.set_num_threads: the paper-size nets gain not
                            # null keeps torch's default
 
 hydra:
+  output_subdir: null        # Hydra writes no .hydra/ before the run holds the run dir's lock: the run writes
+                             # .hydra/{config,hydra,overrides}.yaml itself, once it holds it (memrl_trl/cli.py)
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}   # each run dir holds its .hydra/overrides.yaml
+    subdir: ${hydra.job.num}   # each run dir holds its .hydra/overrides.yaml (written by the run)
   job:
     chdir: false
     name: train              # the log is <run dir>/train.log whichever way the run starts (train.py,

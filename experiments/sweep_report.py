@@ -3,7 +3,9 @@
     python train.py -m experiment=tuned_sweep                     # the sweep (see conf/experiment/tuned_sweep.yaml)
     python experiments/sweep_report.py multirun/tuned_sweep       # -> experiments/results/tuned_sweep.{json,md}
 
-Each run dir holds ``.hydra/overrides.yaml`` and ``summary.json``. Rows are sorted by the mean over seeds of
+Each run dir holds ``.hydra/overrides.yaml`` and ``summary.json``, both written by the run itself while it held the
+run dir's lock (the overrides of the last segment that ran, so a refused or concurrent command in that dir leaves
+them as they were); the seed is the summary's, the one the run used. Rows are sorted by the mean over seeds of
 the lowest per-task exact normalized adapted return at the last iteration (the issue's "every task" target),
 then by the mean over tasks.
 """
@@ -31,8 +33,8 @@ def collect(sweep_dir: Path) -> dict[tuple, list[dict]]:
         run = summary_file.parent
         overrides = yaml.safe_load((run / ".hydra" / "overrides.yaml").read_text())
         key = tuple(sorted(o for o in overrides if not o.startswith(IGNORED)))
-        seed = next((int(o.split("=")[1]) for o in overrides if o.startswith("seed=")), None)
         s = json.loads(summary_file.read_text())
+        seed = s["seed"]
         tasks = [t["normalized_adapted_return"] for t in s["tasks"]]
         groups[key].append({"seed": seed, "run": run.name, "tasks": tasks, "wall_time_s": s["wall_time_s"]})
     return groups

@@ -34,8 +34,8 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-__all__ = ["FORMAT_VERSION", "CheckpointError", "convert_checkpoint", "load_checkpoint", "pickle_globals",
-           "remove_stale_temp_files", "save_checkpoint"]
+__all__ = ["FORMAT_VERSION", "CheckpointError", "CheckpointWriteError", "convert_checkpoint", "load_checkpoint",
+           "pickle_globals", "remove_stale_temp_files", "save_checkpoint"]
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +60,10 @@ _PLAIN = (bool, int, float, str, type(None))
 
 class CheckpointError(ValueError):
     """A file that is not a checkpoint this library can load safely; the message names the file and the fix."""
+
+
+class CheckpointWriteError(OSError):
+    """The checkpoint could not be written (a full disk, a file size limit); the previous file was left whole."""
 
 
 def convert_command(path: str | os.PathLike) -> str:
@@ -226,6 +230,8 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> None:
 
     Raises:
         TypeError: ``state`` holds another type (the message names the entry), which a safe load could not read.
+        CheckpointWriteError: the file could not be written (a full disk, a file size limit: torch reports these as
+            a ``RuntimeError`` such as ``unexpected pos``); ``path`` keeps the previous checkpoint.
     """
     plain = {**_to_plain(dict(state), ""), "format_version": FORMAT_VERSION}
     path = Path(path)
@@ -238,6 +244,14 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> None:
             os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_umask())      # mkstemp makes files 0600; a checkpoint is an ordinary file
         os.replace(tmp, path)
+    except (RuntimeError, OSError) as err:
+        Path(tmp).unlink(missing_ok=True)
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        kept = f"{path} was left as it was" if path.is_file() else f"nothing was written to {path}"
+        raise CheckpointWriteError(
+            f"could not write the checkpoint {path} ({type(err).__name__}: {first}): the disk is full, the file "
+            f"size limit was reached or the folder cannot be written; {kept}. Free space (or raise the limit) and "
+            f"run the same command again to resume from the last checkpoint.") from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

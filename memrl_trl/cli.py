@@ -11,11 +11,17 @@ processes (:mod:`memrl_trl.distributed`). Rank 0 writes the run directory; the o
 their own and log only warnings and errors, to stdout, prefixed with their rank.
 
 Exit codes: 0 done; 2 refused input (a config value out of range, a logger whose package is not installed, a
-checkpoint that is corrupt, foreign or does not fit the config, a run dir in use by another run); 3 the run diverged
+checkpoint that is corrupt, foreign or does not fit the config, ``iterations`` below the checkpoint's iteration, a
+run dir in use by another run, a file of the run dir that cannot be written, e.g. on a full disk); 3 the run diverged
 (a NaN or Inf; the checkpoint keeps the last finite iteration); 130 / 143 interrupted by SIGINT / SIGTERM (the last
 complete iteration is saved: run the same command again to resume); 4 another process of a torchrun job died (rank 0
-saved the last complete iteration: run the same command again to resume). Set HYDRA_FULL_ERROR=1 for the traceback of a
-refusal. In a sweep (``-m``) a failed job raises instead, so that Hydra runs the other jobs first and then reports it.
+saved the last complete iteration: run the same command again to resume). A refused command leaves an existing run
+dir byte for byte as it was: Hydra writes nothing there (``hydra.output_subdir: null``, no log file), and the run
+writes ``.hydra/`` and ``train.log`` itself once it holds the lock (:func:`record_command`). Hydra's own refusals
+(an unknown key such as ``algo.lamda=1``, an unknown option such as ``algo=memrll`` or ``experiment=nope``, an
+override it cannot parse) come before the run starts: Hydra prints its message and the command exits with 2 as well.
+Set HYDRA_FULL_ERROR=1 for the traceback of a refusal. In a sweep (``-m``) a failed job raises instead, so that Hydra
+runs the other jobs first and then reports it.
 """
 
 from __future__ import annotations
@@ -28,7 +34,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-__all__ = ["CONFIG_DIR", "EXIT_DIVERGED", "EXIT_REFUSED", "compose_config", "config_dir", "main", "run"]
+__all__ = ["CONFIG_DIR", "EXIT_DIVERGED", "EXIT_REFUSED", "compose_config", "config_dir", "main", "record_command",
+           "run"]
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +90,11 @@ def _multirun() -> bool:
     return HydraConfig.get().mode == RunMode.MULTIRUN
 
 
+#: whether Hydra reached the task function in this process (:func:`main` tells Hydra's own refusals, which come
+#: before it, from a run that failed)
+_task_started = False
+
+
 @hydra.main(config_path=str(CONFIG_DIR), config_name="config", version_base="1.3")
 def run(cfg: DictConfig) -> float:
     """Hydra's task function: one run of :func:`memrl_trl.trainer.train` on the composed ``cfg``.
@@ -96,20 +108,72 @@ def run(cfg: DictConfig) -> float:
     from memrl_trl.trainer import train
     from memrl_trl.validation import NonFiniteError
 
+    global _task_started
+    _task_started = True
+    handlers: list[logging.Handler] = []
     try:
-        summary = train(cfg)
-    except KeyboardInterrupt as err:          # RunInterrupted: SIGINT or SIGTERM, after saving
-        raise SystemExit(getattr(err, "exit_code", 130)) from None
-    except ProcessGroupLost as err:
-        log.error("%s", err)
-        raise SystemExit(EXIT_LOST) from None
-    except (ValueError, ImportError, RunDirBusy, NonFiniteError) as err:   # ImportError: a logger's package
-        # In a sweep, Hydra runs the other jobs first and then reports this one; a single run says why and exits.
-        if _multirun() or os.environ.get("HYDRA_FULL_ERROR") == "1":
-            raise
-        log.error("%s", err)
-        raise SystemExit(EXIT_DIVERGED if isinstance(err, NonFiniteError) else EXIT_REFUSED) from None
+        try:
+            summary = train(cfg, on_start=lambda out: handlers.extend(record_command(out, cfg)))
+        except KeyboardInterrupt as err:          # RunInterrupted: SIGINT or SIGTERM, after saving
+            raise SystemExit(getattr(err, "exit_code", 130)) from None
+        except ProcessGroupLost as err:
+            log.error("%s", err)
+            raise SystemExit(EXIT_LOST) from None
+        except (ValueError, ImportError, RunDirBusy, NonFiniteError, OSError) as err:
+            # ImportError: a logger's package; OSError: a file of the run dir that cannot be read or written (a
+            # full disk, a folder where a file should be). In a sweep, Hydra runs the other jobs first and then
+            # reports this one; a single run says why and exits.
+            if _multirun() or os.environ.get("HYDRA_FULL_ERROR") == "1":
+                raise
+            log.error("%s", _describe_error(err))
+            raise SystemExit(EXIT_DIVERGED if isinstance(err, NonFiniteError) else EXIT_REFUSED) from None
+    finally:
+        for handler in handlers:
+            logging.getLogger().removeHandler(handler)
+            handler.close()
     return summary[summary["headline_metric"]]
+
+
+def _describe_error(err: BaseException) -> str:
+    """The message of a refusal; an ``OSError`` also names the file and what to do (torch's own say neither)."""
+    from memrl_trl.checkpoint import CheckpointWriteError
+
+    if not isinstance(err, OSError) or isinstance(err, CheckpointWriteError):
+        return str(err)
+    where = f" ({err.filename})" if getattr(err, "filename", None) else ""
+    return (f"the run could not read or write a file of its run dir{where}: {err}. Free disk space (or raise the "
+            f"file size limit), make the run dir's paths ordinary files and folders, and run the same command "
+            f"again: the checkpoint holds the last complete iteration.")
+
+
+def record_command(out: Path, cfg: DictConfig) -> list[logging.Handler]:
+    """What Hydra would write before the task function, written by the run once it holds ``out``'s lock, so that
+    a refused or concurrent command leaves another run's files as they were: ``.hydra/config.yaml`` (the task
+    config, unresolved), ``.hydra/hydra.yaml`` and ``.hydra/overrides.yaml`` (the command's overrides), each
+    written atomically, and ``<job name>.log`` (``train.log``), opened for appending with Hydra's file format.
+
+    Returns the log handler added to the root logger (none when Hydra's own file handler already writes there,
+    e.g. with ``hydra/job_logging=default``), for the caller to remove at the end of the run.
+    """
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf
+
+    from memrl_trl.rundir import write_text
+
+    hydra_cfg = HydraConfig.instance().cfg              # {"hydra": ...}, as Hydra saves it
+    folder = out / ".hydra"
+    folder.mkdir(exist_ok=True)
+    write_text(folder / "config.yaml", OmegaConf.to_yaml(cfg))
+    write_text(folder / "hydra.yaml", OmegaConf.to_yaml(hydra_cfg))
+    write_text(folder / "overrides.yaml", OmegaConf.to_yaml(hydra_cfg.hydra.overrides.task))
+    path = (out / f"{hydra_cfg.hydra.job.name}.log").resolve()
+    root = logging.getLogger()
+    if any(isinstance(h, logging.FileHandler) and Path(h.baseFilename) == path for h in root.handlers):
+        return []
+    handler = logging.FileHandler(path)
+    handler.setFormatter(logging.Formatter("[%(asctime)s][%(name)s][%(levelname)s] - %(message)s"))
+    root.addHandler(handler)
+    return [handler]
 
 
 #: the Hydra launcher plugin behind each launcher option (conf/hydra/launcher/ and the plugins' own names)
@@ -165,9 +229,17 @@ def main(argv: list[str] | None = None) -> None:
     args = list(sys.argv[1:] if argv is None else argv)
     _check_launcher(args)
     args = _process_args(args)
+    global _task_started
     saved = sys.argv
     sys.argv = [saved[0] if saved else "memrl-train", *args]      # Hydra reads its command line from sys.argv
+    _task_started = False
     try:
         run()
+    except SystemExit as err:
+        # Hydra exits with 1 after printing why it could not compose the config (an unknown key, option or
+        # preset, an override it cannot parse); that is refused input, exit code 2 as the docstring says
+        if err.code == 1 and not _task_started:
+            raise SystemExit(EXIT_REFUSED) from None
+        raise
     finally:
         sys.argv = saved

@@ -303,7 +303,20 @@ def main(argv: list[str] | None = None) -> dict:
     return evaluate_run(argv[0], argv[1:])
 
 
+def _interrupted(signum, frame) -> None:
+    """SIGINT: stop at once with one line and 130. A ``KeyboardInterrupt`` would land inside a
+    ``params.to_module(...)`` block, whose exit turns it into an unrelated ``RuntimeError`` traceback; the results
+    are written atomically at the end, so nothing is left half-written."""
+    sys.stdout.flush()
+    sys.stderr.write("interrupted (SIGINT): the evaluation stopped before it finished\n")
+    sys.stderr.flush()
+    os._exit(130)
+
+
 if __name__ == "__main__":
+    import signal
+
+    signal.signal(signal.SIGINT, _interrupted)
     try:
         main()
     except (ValueError, FileNotFoundError, NonFiniteError) as err:     # CheckpointError is a ValueError

@@ -32,7 +32,8 @@ from memrl_trl.validation import NonFiniteError, all_finite, check_evaluation, d
 if TYPE_CHECKING:
     from memrl_trl.build import RunComponents
 
-__all__ = ["CHECKPOINT", "MAX_PER_TASK_LOGS", "Run", "check_layout", "log_evaluation", "read_checkpoint"]
+__all__ = ["CHECKPOINT", "MAX_PER_TASK_LOGS", "Run", "check_finite", "check_layout", "log_evaluation",
+           "read_checkpoint"]
 
 log = logging.getLogger(__name__)
 
@@ -71,17 +72,48 @@ def check_layout(state, path: Path) -> None:
                               f"by another tool, or by hand. {_AFRESH}")
 
 
+def _tensors(obj, where: str):
+    """``(where, tensor)`` for every floating-point tensor under ``obj`` (dicts, lists, TensorDicts)."""
+    if isinstance(obj, torch.Tensor):
+        if obj.is_floating_point():
+            yield where, obj
+    elif isinstance(obj, TensorDictBase):
+        for key, value in obj.items(True, True):
+            yield from _tensors(value, f"{where}[{_key(key)}]")
+    elif isinstance(obj, dict):
+        for key, value in obj.items():
+            yield from _tensors(value, f"{where}/{key}")
+    elif isinstance(obj, (list, tuple)):
+        for i, value in enumerate(obj):
+            yield from _tensors(value, f"{where}[{i}]")
+
+
+def check_finite(state: dict, path: Path) -> None:
+    """Refuse a checkpoint whose algorithm state (w, the meta-optimizer) holds a NaN or Inf: a run never saves a
+    non-finite w, so the file was damaged or edited, and resuming would only report a divergence."""
+    bad = [where for where, value in _tensors(state["algo"], "algo") if not all_finite(value)]
+    if bad:
+        more = f" and {len(bad) - 3} more" if len(bad) > 3 else ""
+        raise CheckpointError(f"{path} is corrupt: {', '.join(bad[:3])}{more} hold(s) a NaN or Inf, which a run never "
+                              f"saves (it keeps the last finite iteration), so the file was damaged or edited. Use "
+                              f"another checkpoint. {_AFRESH}")
+
+
 def read_checkpoint(path: Path, shard: TaskShard, resume: bool) -> dict | None:
     """The checkpoint to resume from (``None``: start afresh), read and checked by rank 0 and handed to every
     process, so that the other processes need not see rank 0's files (multi-node jobs); a refusal reaches all."""
     found = None
     if shard.is_writer and resume and path.exists():
         try:
+            if not path.is_file():
+                raise CheckpointError(f"{path} is a {'folder' if path.is_dir() else 'special file'}, not a checkpoint "
+                                      f"file: move it away, or pass the run dir that holds the checkpoint. {_AFRESH}")
             try:
                 state = load_checkpoint(path)
             except CheckpointError as err:
                 raise CheckpointError(f"{err} {_AFRESH}") from None
             check_layout(state, path)
+            check_finite(state, path)
             found = ("state", state)
         except CheckpointError as err:
             found = ("refused", str(err))

@@ -3,7 +3,7 @@
 * :class:`RunLock`: an exclusive ``flock`` on ``<run dir>/.memrl.lock``, held for the whole run. A second run in
   the same directory is refused at once with :class:`RunDirBusy`, which names the holder (pid, host, start).
   The operating system releases the lock when its process ends, however it ends (``kill -9`` included), so a
-  lock is never stale.
+  lock is never stale. The file names its holder while it is held and is emptied when the run ends.
 * :func:`archive_outputs`: a fresh start in a directory that holds an earlier run moves that run's outputs to
   ``previous/<time>/`` instead of appending to its metrics or overwriting its checkpoint.
 * :func:`write_text` and :func:`write_json`: written to a temporary file in the same folder, then renamed over
@@ -37,8 +37,10 @@ __all__ = ["LOCK_NAME", "RUN_OUTPUTS", "RunDirBusy", "RunLock", "archive_outputs
 log = logging.getLogger(__name__)
 
 LOCK_NAME = ".memrl.lock"
-#: what a run writes in its directory (Hydra's ``.hydra/`` and log file aside); a fresh start archives these
-RUN_OUTPUTS = ("checkpoints", "metrics", "figures", "summary.json", "eval_history.json", "config_history.json")
+#: what a run writes in its directory, with what the CLI records there (``.hydra/``, ``train.log``) and what
+#: ``python -m memrl_trl.evaluate`` writes by default (``eval/``); a fresh start archives these
+RUN_OUTPUTS = ("checkpoints", "metrics", "figures", "summary.json", "eval_history.json", "config_history.json",
+               "eval", ".hydra", "train.log")
 _TMP_SUFFIX = ".tmp"
 
 
@@ -101,6 +103,9 @@ class RunLock:
 
     def __exit__(self, *exc) -> None:
         if self._fd is not None:
+            # the file names its holder only while held: a command that took the lock and was refused (or a run
+            # that ended) leaves it as it found it, empty
+            os.ftruncate(self._fd, 0)
             fcntl.flock(self._fd, fcntl.LOCK_UN)
             os.close(self._fd)
             self._fd = None

@@ -43,6 +43,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -59,7 +60,7 @@ from memrl_trl.objectives.policy_gradient import sampled_return
 from memrl_trl.run_state import CHECKPOINT, MAX_PER_TASK_LOGS, Run, log_evaluation, read_checkpoint
 from memrl_trl.rundir import RunLock, archive_outputs, clean_temp_files, truncate_csv_logs
 from memrl_trl.streams import PHASES
-from memrl_trl.validation import NonFiniteError, check_run_config, check_step
+from memrl_trl.validation import ConfigError, NonFiniteError, check_run_config, check_step
 
 #: ``build`` is re-exported: ``from memrl_trl.trainer import train, build`` is the documented entry point
 __all__ = ["train", "build", "MAX_CONSECUTIVE_SKIPS"]
@@ -70,12 +71,16 @@ log = logging.getLogger(__name__)
 MAX_CONSECUTIVE_SKIPS = 5
 
 
-def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
+def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None, *,
+          on_start: Callable[[Path], None] | None = None) -> dict:
     """Run (or resume) one meta-training experiment and return its summary.
 
     Args:
         cfg: the composed config (``conf/config.yaml``).
         out_dir: the run directory; defaults to Hydra's output dir, or the working directory outside Hydra.
+        on_start: called by rank 0 with the run directory once the run holds its lock, has accepted the
+            checkpoint (or archived an earlier run) and is about to write: the CLI writes the command's record
+            there (``.hydra/``, ``train.log``), so that a refused or concurrent command changes nothing.
 
     Returns:
         the summary dict also written to ``summary.json``.
@@ -105,7 +110,7 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
                 return _train(cfg, out, signals)
         out.mkdir(parents=True, exist_ok=True)
         with RunLock(out), Signals() as signals:
-            return _train(cfg, out, signals)
+            return _train(cfg, out, signals, on_start)
     finally:
         if owns_group:
             dist.destroy_process_group()
@@ -122,13 +127,19 @@ def _output_dir(out_dir) -> Path:
         return Path(os.getcwd())
 
 
-def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
+def _train(cfg: DictConfig, out: Path, signals: Signals, on_start: Callable[[Path], None] | None = None) -> dict:
     """One process's part of the run: read the checkpoint, build, resume or start, iterate, write the outputs."""
     shard = TaskShard.of_process_group(cfg.algo.meta_batch_size)      # this process's tasks of every meta-batch
     writer = shard.is_writer
     if writer:
         clean_temp_files(out)
     state = read_checkpoint(out / CHECKPOINT, shard, cfg.resume)
+    if state is not None and state["iteration"] > cfg.iterations:
+        # nothing to run, and finishing would rewrite the summary of a longer run as if it were this one
+        raise ConfigError(f"iterations={cfg.iterations}, but {out / CHECKPOINT} already holds iteration "
+                          f"{state['iteration']}: the run is past it and nothing was changed. Pass "
+                          f"iterations >= {state['iteration']} to continue it, or resume=false (or another "
+                          f"hydra.run.dir) to start afresh.")
     p = assemble(cfg, shard)
     run = Run(p, out, OmegaConf.to_container(cfg, resolve=True))
     algo, evaluator = p.algo, p.evaluator
@@ -141,9 +152,12 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
             changes = run.load(state)
             if writer:
                 truncate_csv_logs(out / "metrics", run.iteration)
-                log.info("resumed from %s at iteration %d", run.ckpt_path, run.iteration)
         elif writer:
             archive_outputs(out)
+        if writer and on_start is not None:
+            on_start(out)
+        if state is not None and writer:
+            log.info("resumed from %s at iteration %d", run.ckpt_path, run.iteration)
         run.begin_segment(changes)
         logger = build_logger(cfg, out) if writer else None
         pool = p.tasks.train_tasks          # a finite pool of training tasks (per-task logs), or None
@@ -233,4 +247,10 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
             bar.close()
         close_logger(logger)
         p.close()
-    return shard.broadcast(run.finish() if writer else None)     # the other processes get rank 0's summary
+    summary = shard.broadcast(run.finish() if writer else None)     # the other processes get rank 0's summary
+    if signals.received and writer:
+        # every iteration was done: the final checkpoint, figures and summary are written in full and the run
+        # ends as complete (exit 0) rather than as interrupted
+        log.warning("signal %d received while the run wrote its final outputs: all %d iterations were done, so it "
+                    "finished writing them; the run is complete", signals.signum, run.iteration)
+    return summary

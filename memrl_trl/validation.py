@@ -25,11 +25,14 @@ from omegaconf import DictConfig, OmegaConf
 
 from memrl_trl.loggers import check_logger
 
-__all__ = ["ConfigError", "NonFiniteError", "ON_NONFINITE", "all_finite", "check_device", "check_evaluation",
-           "check_run_config", "check_step", "describe_nonfinite", "nonfinite_entries"]
+__all__ = ["ConfigError", "MAX_STEP_SIZE", "NonFiniteError", "ON_NONFINITE", "all_finite", "check_device",
+           "check_evaluation", "check_run_config", "check_step", "describe_nonfinite", "nonfinite_entries"]
 
 #: what ``on_nonfinite`` may be: ``stop`` the run, or ``skip`` the meta-iteration whose step was not finite
 ON_NONFINITE = ("stop", "skip")
+#: the largest step size accepted (``inner.beta``, ``algo.alpha``): far beyond any that trains, and below the float32
+#: overflow (3.4e38) that a larger one meets in the optimisers' arithmetic (Adam's ``lr / bias_correction``)
+MAX_STEP_SIZE = 1e30
 #: the largest seed accepted (the run derives further seeds from it, e.g. seed + 1 for the evaluation env)
 MAX_SEED = 2**31 - 1
 _DEVICE = re.compile(r"(cpu|cuda(:\d+)?)")
@@ -90,8 +93,10 @@ def check_run_config(cfg: DictConfig) -> None:
     ``seed`` (an integer in [0, 2^31 - 1]), ``gamma`` (in (0, 1]), ``num_threads`` (null or an integer >= 1),
     ``device`` and ``env.device`` (cpu, cuda, cuda:<i>), ``resume``, ``progress``, ``exact`` (booleans),
     ``on_nonfinite`` (stop or skip), ``algo.meta_batch_size`` (an integer >= 1), ``inner.steps`` (an integer >= 1),
-    ``inner.beta`` (finite, > 0), ``inner.nu`` (finite, >= 0), and every number under ``algo`` and ``inner``
-    (finite). Launched as several processes (``torchrun``, ``WORLD_SIZE`` > 1): at least one task per process
+    ``inner.beta`` (finite, > 0, at most :data:`MAX_STEP_SIZE`, as ``algo.alpha``), ``inner.nu`` (finite, >= 0),
+    every number under ``algo``, ``inner`` and ``env`` (finite), the env's cost weights (``env.*cost_weight``,
+    >= 0), and ``env.num_trajectories`` (an integer >= 1; >= 2 with a baseline fitted on the other trajectories).
+    Launched as several processes (``torchrun``, ``WORLD_SIZE`` > 1): at least one task per process
     (``algo.meta_batch_size`` >= the number of processes) and ``on_nonfinite=stop``.
 
     Raises:
@@ -137,17 +142,48 @@ def check_run_config(cfg: DictConfig) -> None:
     algo, inner = cfg.get("algo"), cfg.get("inner")
     if isinstance(algo, DictConfig) and "meta_batch_size" in algo:
         _integer("algo.meta_batch_size (B)", algo.meta_batch_size, 1)
+    if isinstance(algo, DictConfig):
+        _step_size("algo.alpha (the meta step size α)", algo.get("alpha"))
     if isinstance(inner, DictConfig):
         if "steps" in inner:
             _integer("inner.steps (K)", inner.steps, 1)
         if inner.get("beta") is not None and not _real("inner.beta (the inner step size β)", inner.beta) > 0:
             raise ConfigError(f"inner.beta (the inner step size β) must be > 0; got {inner.beta!r}.")
+        _step_size("inner.beta (the inner step size β)", inner.get("beta"))
         if inner.get("nu") is not None and not _real("inner.nu (the stopping tolerance ν)", inner.nu) >= 0:
             raise ConfigError(f"inner.nu (the stopping tolerance ν) must be >= 0; got {inner.nu!r}.")
-    for name, node in (("algo", algo), ("inner", inner)):
+    for name, node in (("algo", algo), ("inner", inner), ("env", env)):
         if isinstance(node, DictConfig):
             _finite_numbers(name, OmegaConf.to_container(node, resolve=True))
+    _check_env(env, cfg.get("estimator"))
     _check_processes(cfg)
+
+
+def _step_size(key: str, value) -> None:
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and abs(value) > MAX_STEP_SIZE:
+        raise ConfigError(f"{key} must be at most {MAX_STEP_SIZE:g}; got {value!r}, which overflows float32 in the "
+                          f"optimiser's arithmetic. Use a step size that trains (e.g. 0.1 or below).")
+
+
+def _check_env(env, estimator) -> None:
+    """The env's physical parameters (finite numbers, checked with ``algo`` and ``inner``; no negative cost
+    weight, which would reward the cost) and what the estimator needs of its trajectories."""
+    if not isinstance(env, DictConfig):
+        return
+    for key, value in env.items():
+        if str(key).endswith("_weight") and isinstance(value, (int, float)) and not isinstance(value, bool):
+            if str(key).endswith("cost_weight") and value < 0:
+                raise ConfigError(f"env.{key} must be >= 0 (a cost's weight; a negative one rewards the cost); "
+                                  f"got {value!r}.")
+    D = env.get("num_trajectories")
+    if D is not None:
+        D = _integer("env.num_trajectories (D)", D, 1)
+    baseline = estimator.get("baseline") if isinstance(estimator, DictConfig) else None
+    in_sample = isinstance(estimator, DictConfig) and estimator.get("baseline_fit") == "in_sample"
+    if D is not None and D < 2 and baseline in ("leave_one_out", "linear") and not (baseline == "linear" and in_sample):
+        raise ConfigError(f"env.num_trajectories={D}: the estimator.baseline={baseline} baseline needs at least 2 "
+                          f"trajectories per task (it is fitted on the task's other trajectories); set "
+                          f"env.num_trajectories >= 2 or estimator.baseline=none.")
 
 
 def _check_processes(cfg: DictConfig) -> None:

@@ -238,11 +238,14 @@ def _copy(good_run, dest: Path) -> Path:
 def test_resume_false_archives_the_old_run_and_starts_clean(good_run, tmp_path, caplog):
     run = _copy(good_run, tmp_path / "run")
     old = _ckpt(run).read_bytes()
+    (run / "eval").mkdir()
+    (run / "eval" / "adaptation_curve.json").write_text("{}")      # what python -m memrl_trl.evaluate RUN wrote
     trainer.train(compose_cfg([*TINY, "resume=false", "seed=1"]), run)
     (archive,) = (run / "previous").iterdir()
     assert re.search(rf"fresh start in {re.escape(str(run))}.*moved its checkpoints, metrics.* to "
                      rf"{re.escape(str(archive))}", caplog.text)
     assert (archive / "checkpoints" / "last.pt").read_bytes() == old
+    assert (archive / "eval" / "adaptation_curve.json").read_text() == "{}" and not (run / "eval").exists()
     assert _steps(archive) == [1, 2, 3] and _steps(run) == [1, 2, 3]
     assert load_checkpoint(_ckpt(run))["config"]["seed"] == 1
 
@@ -544,3 +547,186 @@ def test_mamls_own_inner_loop_does_not_read_a_nan_gradient_norm_as_converged():
     sampler.set_tasks(parts.tasks.sample(algo.meta_batch_size, generator=parts.task_rng))
     with pytest.raises(NonFiniteError, match=r"inner gradient norm ‖∇F̃_i\(θ\^0\)‖ is not finite"):
         algo.step(sampler)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# 6. the command line: every refusal exits 2 with a message naming the field, and leaves an existing run dir, its
+#    .hydra/ record and train.log included, byte for byte as it was
+
+
+def _hashes(run: Path) -> dict[str, str]:
+    """A digest of every file under ``run`` (the lock file included), by relative path."""
+    import hashlib
+
+    return {str(f.relative_to(run)): hashlib.sha256(f.read_bytes()).hexdigest()
+            for f in sorted(run.rglob("*")) if f.is_file()}
+
+
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory):
+    """A complete tiny run made by train.py (so it holds .hydra/ and train.log): 3 iterations."""
+    base = tmp_path_factory.mktemp("cli")
+    code, text = _train_py([*TINY, f"hydra.run.dir={base / 'run'}"], base / "run.log")
+    assert code == 0, text[-3000:]
+    return base / "run"
+
+
+def _nan_in_checkpoint(run: Path) -> None:
+    state = load_checkpoint(_ckpt(run))
+    with torch.no_grad():
+        next(iter(state["algo"]["w"].values(True, True))).view(-1)[0] = float("nan")
+    save_checkpoint(state, _ckpt(run))
+
+
+def _checkpoint_is_a_folder(run: Path) -> None:
+    _ckpt(run).unlink()
+    _ckpt(run).mkdir()
+
+
+#: (overrides replacing or added to TINY, damage to the run dir first, what the message must say); all exit with 2
+CLI_REFUSALS = {
+    "bad-value": (["inner.beta=-1"], None, r"inner\.beta \(the inner step size β\) must be > 0; got -1"),
+    "unknown-key": (["algo.lamda=1"], None, r"Key 'lamda' is not in struct\s+full_key: algo\.lamda"),
+    "unknown-key-of-option": (["evaluator.episodes=0"], None, r"full_key: evaluator\.episodes"),
+    "unknown-algo-option": (["algo=memrll"], None, r"In 'config': Could not find 'algo/memrll'"),
+    "unknown-inner-option": (["inner=adm"], None, r"Could not find 'inner/adm'"),
+    "unknown-preset": (["experiment=nope"], None, r"Could not find 'experiment/nope'"),
+    "step-size-overflow": (["-experiment=paper", "inner.beta=3e38"], None,
+                           r"inner\.beta \(the inner step size β\) must be at most 1e\+30; got 3e\+38"),
+    "env-nan": (["experiment=cheetah_vel", "transitions=null", "env.ctrl_cost_weight=nan"], None,
+                r"env\.ctrl_cost_weight must be a finite number; got nan"),
+    "env-negative-cost": (["experiment=cheetah_vel", "transitions=null", "env.ctrl_cost_weight=-1"], None,
+                          r"env\.ctrl_cost_weight must be >= 0 \(a cost's weight"),
+    "one-trajectory-loo": (["env.num_trajectories=1", "estimator.baseline=leave_one_out"], None,
+                           r"env\.num_trajectories=1: the estimator\.baseline=leave_one_out baseline needs at least 2"),
+    "fewer-iterations": (["iterations=2"], None,
+                         r"iterations=2, but \S+last\.pt already holds iteration 3: the run is past it"),
+    "checkpoint-is-a-folder": ([], _checkpoint_is_a_folder, r"last\.pt is a folder, not a checkpoint file"),
+    "nan-in-checkpoint": ([], _nan_in_checkpoint, r"last\.pt is corrupt: algo/w\[module\.0\.module\.net\.0\.weight\] "
+                                                  r"hold\(s\) a NaN or Inf"),
+}
+
+
+def _args(overrides: list[str]) -> list[str]:
+    """TINY with ``overrides``: ``-key=value`` drops TINY's entry (the default preset instead of the paper's)."""
+    drop = {o[1:] for o in overrides if o.startswith("-")}
+    return [*(a for a in TINY if a not in drop), *(o for o in overrides if not o.startswith("-"))]
+
+
+@pytest.mark.parametrize("case", sorted(CLI_REFUSALS))
+def test_a_refused_command_exits_2_naming_the_field_and_leaves_the_run_dir_as_it_was(cli_run, tmp_path, case):
+    overrides, damage, match = CLI_REFUSALS[case]
+    run = shutil.copytree(cli_run, tmp_path / "run")
+    if damage is not None:
+        damage(run)
+    before = _hashes(run)
+    code, text = _train_py([*_args(overrides), f"hydra.run.dir={run}"], tmp_path / "cmd.log")
+    assert code == 2, text[-3000:]
+    assert re.search(match, text), text[-3000:]
+    assert "Traceback" not in text
+    assert _hashes(run) == before
+
+
+def test_a_command_refused_while_a_run_trains_leaves_its_dir_as_it_was(tmp_path):
+    """The second command (the same one, and one with a bad value) while the first holds the run dir: the first is
+    held still (SIGSTOP) so that only the second could change a byte meanwhile."""
+    run = tmp_path / "run"
+    first = _spawn([*SIGNAL_BASE, "iterations=100000", f"hydra.run.dir={run}"], tmp_path / "first.log")
+    _wait_for(_ckpt(run), first)
+    _wait_for(run / "train.log", first)
+    os.kill(first.pid, signal.SIGSTOP)
+    try:
+        before = _hashes(run)
+        assert ".hydra/overrides.yaml" in before and "train.log" in before
+        code, text = _train_py([*SIGNAL_BASE, "iterations=100000", "seed=5", f"hydra.run.dir={run}"],
+                               tmp_path / "second.log")
+        assert code == 2 and re.search(rf"{re.escape(str(run))} is in use by pid {first.pid}", text), text[-2000:]
+        code, text = _train_py([*SIGNAL_BASE, "inner.beta=-1", f"hydra.run.dir={run}"], tmp_path / "third.log")
+        assert code == 2 and "inner.beta" in text, text[-2000:]
+        assert _hashes(run) == before
+    finally:
+        os.kill(first.pid, signal.SIGCONT)
+    os.kill(first.pid, signal.SIGTERM)
+    first.join(30)
+    assert first.exitcode == 143
+    assert "seed=5" not in (run / ".hydra" / "overrides.yaml").read_text()
+    assert "in use by" not in (run / "train.log").read_text()
+
+
+@pytest.mark.slow
+def test_two_runs_started_together_leave_one_runs_record(tmp_path):
+    """Whichever takes the lock writes the whole record; the other is refused (or, started after the first ended,
+    resumes it with its own seed): the summary, the checkpoint and .hydra/ always name the same seed."""
+    import yaml
+
+    run = tmp_path / "run"
+    procs = {seed: _spawn([*TINY, "iterations=20", f"seed={seed}", f"hydra.run.dir={run}"], tmp_path / f"{seed}.log")
+             for seed in (1, 2)}
+    for proc in procs.values():
+        proc.join(120)
+    codes = {seed: proc.exitcode for seed, proc in procs.items()}
+    assert sorted(codes.values()) in ([0, 2], [0, 0]), codes
+    seed = int(_strict_json(run / "summary.json")["seed"])
+    assert yaml.safe_load((run / ".hydra" / "config.yaml").read_text())["seed"] == seed
+    assert f"seed={seed}" in yaml.safe_load((run / ".hydra" / "overrides.yaml").read_text())
+    assert load_checkpoint(_ckpt(run))["config"]["seed"] == seed
+    refused = [s for s, c in codes.items() if c == 2]
+    if refused:
+        assert refused != [seed]
+        assert "in use by" in (tmp_path / f"{refused[0]}.log").read_text()
+        assert "in use by" not in (run / "train.log").read_text()
+
+
+def _fill_disk_child(argv: list[str], log_path: str, limit: int) -> None:
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))      # Python ignores SIGXFSZ: writes fail (EFBIG)
+    _child(argv, log_path, None)
+
+
+def test_a_disk_that_fills_during_a_checkpoint_exits_2_and_keeps_the_old_checkpoint(cli_run, tmp_path):
+    run = shutil.copytree(cli_run, tmp_path / "run")
+    old = _ckpt(run).read_bytes()
+    log_path = tmp_path / "full.log"
+    proc = FORK.Process(target=_fill_disk_child, daemon=True,
+                        args=(["train.py", *TINY, "iterations=5", f"hydra.run.dir={run}"], str(log_path),
+                              len(old) // 2))
+    proc.start()
+    proc.join(60)
+    text = log_path.read_text()
+    assert proc.exitcode == 2, text[-3000:]
+    ckpt = re.escape(str(_ckpt(run)))
+    assert re.search(rf"could not write the checkpoint {ckpt} \((RuntimeError|OSError): .*the disk is full.*{ckpt} "
+                     rf"was left as it was", text), text[-3000:]
+    assert "Traceback" not in text
+    assert _ckpt(run).read_bytes() == old and not _tmp_files(run)
+
+
+def test_sigint_to_the_evaluate_cli_exits_130_with_one_line(good_run, tmp_path):
+    log_path = tmp_path / "eval.log"
+    proc = _spawn([str(good_run[0]), "eval.repeats=100000", f"eval.out={tmp_path / 'out'}"], log_path,
+                  module="memrl_trl.evaluate")
+    time.sleep(1.0)
+    os.kill(proc.pid, signal.SIGINT)
+    proc.join(30)
+    text = log_path.read_text()
+    assert proc.exitcode == 130, text[-3000:]
+    assert "Traceback" not in text and text.strip().splitlines()[-1] == \
+        "interrupted (SIGINT): the evaluation stopped before it finished"
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_signal_while_the_final_outputs_are_written_completes_the_run(tmp_path, monkeypatch, caplog):
+    from memrl_trl.run_state import Run
+
+    finish = Run.finish
+
+    def signalled(self):
+        os.kill(os.getpid(), signal.SIGINT)           # recorded by the run's handler: the outputs are written in full
+        return finish(self)
+
+    monkeypatch.setattr(Run, "finish", signalled)
+    summary = trainer.train(compose_cfg(TINY), tmp_path)
+    assert summary["iterations"] == 3 and (tmp_path / "summary.json").exists()
+    assert re.search(r"signal 2 received while the run wrote its final outputs: all 3 iterations were done, so it "
+                     r"finished writing them; the run is complete", caplog.text)
