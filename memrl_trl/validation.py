@@ -160,7 +160,7 @@ def check_run_config(cfg: DictConfig) -> None:
 
 
 def _step_size(key: str, value) -> None:
-    if isinstance(value, (int, float)) and not isinstance(value, bool) and abs(value) > MAX_STEP_SIZE:
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and MAX_STEP_SIZE < abs(value) < math.inf:
         raise ConfigError(f"{key} must be at most {MAX_STEP_SIZE:g}; got {value!r}, which overflows float32 in the "
                           f"optimiser's arithmetic. Use a step size that trains (e.g. 0.1 or below).")
 
@@ -170,14 +170,13 @@ def _check_env(env, estimator) -> None:
     weight, which would reward the cost) and what the estimator needs of its trajectories."""
     if not isinstance(env, DictConfig):
         return
-    for key, value in env.items():
-        if str(key).endswith("_weight") and isinstance(value, (int, float)) and not isinstance(value, bool):
-            if str(key).endswith("cost_weight") and value < 0:
-                raise ConfigError(f"env.{key} must be >= 0 (a cost's weight; a negative one rewards the cost); "
-                                  f"got {value!r}.")
+    for key, value in OmegaConf.to_container(env, resolve=True).items():
+        if str(key).endswith("cost_weight") and isinstance(value, (int, float)) and value < 0:
+            raise ConfigError(f"env.{key} must be >= 0 (a cost's weight; a negative one rewards the cost); "
+                              f"got {value!r}.")
     D = env.get("num_trajectories")
     if D is not None:
-        D = _integer("env.num_trajectories (D)", D, 1)
+        D = _integer("env.num_trajectories", D, 1)
     baseline = estimator.get("baseline") if isinstance(estimator, DictConfig) else None
     in_sample = isinstance(estimator, DictConfig) and estimator.get("baseline_fit") == "in_sample"
     if D is not None and D < 2 and baseline in ("leave_one_out", "linear") and not (baseline == "linear" and in_sample):
