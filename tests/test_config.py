@@ -19,6 +19,7 @@ def test_the_config_groups_exist():
 #: options that belong to another family than the grid (the default) compose with that family's preset or options
 SMALL_SAMPLED = ["policy=gaussian_mlp", "evaluator=sampled", "sampler_backend=collector", "algo.meta_batch_size=1",
                  "env.num_trajectories=1"]
+#: cheetah_dir and ml1_reach fit their linear baseline on a task's other trajectories, which needs D >= 2
 FAMILY = {
     **dict.fromkeys([("env", "point_navigation"), ("tasks", "point_navigation"), ("policy", "gaussian_mlp")],
                     ["experiment=point_nav"]),
@@ -26,13 +27,13 @@ FAMILY = {
                                   "tasks.num_eval_tasks=1"],
     ("tasks", "half_cheetah_vel"): ["experiment=cheetah_vel", "algo.meta_batch_size=1", "env.num_trajectories=1",
                                     "tasks.num_eval_tasks=1"],
-    ("env", "half_cheetah_dir"): ["experiment=cheetah_dir", "env.num_trajectories=1"],
-    ("tasks", "direction"): ["experiment=cheetah_dir", "env.num_trajectories=1"],
+    ("env", "half_cheetah_dir"): ["experiment=cheetah_dir", "env.num_trajectories=2"],
+    ("tasks", "direction"): ["experiment=cheetah_dir", "env.num_trajectories=2"],
     ("env", "ant_dir"): ["tasks=direction", *SMALL_SAMPLED],
     # every Meta-World sub-env costs about 20 MB and 0.2 s to build: one task, one trajectory
     ("env", "metaworld_ml1"): ["tasks=metaworld_ml1", *SMALL_SAMPLED, "tasks.num_eval_tasks=1"],
     ("tasks", "metaworld_ml1"): ["env=metaworld_ml1", *SMALL_SAMPLED, "tasks.num_eval_tasks=1"],
-    ("experiment", "ml1_reach"): ["algo.meta_batch_size=1", "env.num_trajectories=1", "tasks.num_eval_tasks=1"],
+    ("experiment", "ml1_reach"): ["algo.meta_batch_size=1", "env.num_trajectories=2", "tasks.num_eval_tasks=1"],
 }
 
 
