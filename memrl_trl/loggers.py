@@ -17,6 +17,22 @@ the earlier run:
 ``pip install "memrl-trl[loggers]"`` installs them all; a missing one raises an :class:`ImportError` that says so
 before the logger is built.
 
+**Resume.** A resumed run computes again the iterations after its checkpoint, which the stopped process may have
+logged already (up to its last step before a ``kill -9``, or the steps since the last checkpoint). Each backend
+ends with every step once, as the CSV files do (:func:`~memrl_trl.rundir.truncate_csv_logs`):
+
+* TensorBoard: the resumed writer is opened with ``purge_step`` = the checkpoint's iteration + 1, whose
+  ``SessionLog.START`` event tells TensorBoard's readers to drop the earlier events from that step on.
+* MLflow keeps every value logged for a step and cannot delete single points, so a resume starts a new MLflow run
+  that first replays the previous run's params, tags and metric points up to the checkpoint's iteration (the last
+  value per step) and then logs the rest: the run ends ``FINISHED`` with every step once. The previous run (its id
+  is in ``metrics/mlflow_run.json``) is then tagged ``memrl.continued_in=<new id>``, marked ``KILLED`` if it was
+  still ``RUNNING`` (a ``kill -9``), and soft-deleted, so that the experiment lists one run per run directory;
+  ``mlflow.search_runs(..., run_view_type=ViewType.ALL)`` or the UI's "Deleted" filter still shows it, until
+  ``mlflow gc`` purges it. The new run keeps the old run's name and is tagged ``memrl.resumed_from=<old id>``.
+  A continuation that was itself cut short before it recorded its id is found by that tag and retired the same way.
+* W&B: not handled (a resumed run is a new W&B run holding the steps after the checkpoint).
+
 The loggers disagree on what a hyper-parameter may be (TensorBoard refuses nested dicts and lists, MLflow wants
 flat string keys), so :func:`log_hparams` hands each of them the config flattened to dotted keys with scalar or
 string values (:func:`flat_hparams`).
@@ -37,7 +53,10 @@ from typing import Any
 from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["INSTALL_HINT", "build_logger", "check_logger", "close_logger", "flat_hparams", "log_hparams"]
+from memrl_trl.rundir import write_json
+
+__all__ = ["INSTALL_HINT", "MLFLOW_RUN", "build_logger", "check_logger", "close_logger", "flat_hparams",
+           "log_hparams"]
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +74,10 @@ _MLFLOW_DB_MODULES = ("sqlalchemy", "alembic")
 _DB_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql")
 #: MLflow refuses longer parameter values; the full config is in the run dir's ``config_history.json``
 MAX_VALUE_CHARS = 6000
+#: where a run dir records its MLflow run (``{"run_id": ..., "experiment_id": ...}``), for a resume to continue it
+MLFLOW_RUN = Path("metrics") / "mlflow_run.json"
+#: MLflow's limits on one ``log_batch`` call (mlflow.utils.validation)
+_BATCH_METRICS, _BATCH_PARAMS = 1000, 100
 
 
 def _node(cfg: DictConfig | Mapping | None):
@@ -102,7 +125,7 @@ def check_logger(cfg: DictConfig | Mapping | None, out_dir: str | os.PathLike = 
             ) from err
 
 
-def build_logger(cfg: DictConfig | Mapping, out_dir: str | os.PathLike):
+def build_logger(cfg: DictConfig | Mapping, out_dir: str | os.PathLike, resume_step: int | None = None):
     """Instantiate the TorchRL logger of ``cfg.logger`` so that it writes under ``<out_dir>/metrics/``.
 
     CSV and TensorBoard get ``log_dir=out_dir`` (their ``exp_name: metrics`` names the folder), W&B gets
@@ -111,9 +134,13 @@ def build_logger(cfg: DictConfig | Mapping, out_dir: str | os.PathLike):
     (MLflow 3.10+ no longer accepts a plain-folder store). Any other ``_target_`` whose constructor takes
     ``log_dir`` gets ``log_dir=out_dir``. A ``log_dir``, ``save_dir`` or ``tracking_uri`` set in the config wins.
 
+    With ``resume_step``, the logger continues a run whose checkpoint holds that iteration, so that every step ends
+    up logged once (the module docstring: TensorBoard's ``purge_step``, a new MLflow run replaying the old one).
+
     Args:
         cfg: the run config (``logger: null`` gives None) or its ``logger`` node.
         out_dir: the run directory.
+        resume_step: the checkpoint's iteration when the run resumes; None for a fresh start.
 
     Returns:
         the logger (a :class:`torchrl.record.loggers.Logger`), or None when no logger is configured.
@@ -140,9 +167,106 @@ def build_logger(cfg: DictConfig | Mapping, out_dir: str | os.PathLike):
     elif "log_dir" not in node and "log_dir" in inspect.signature(cls.__init__).parameters:
         # __init__, not the class: TorchRL's Logger metaclass gives the class a bare (*args, **kwargs) signature
         kwargs["log_dir"] = str(out)
+    before = set(_event_files(out, node)) if cls.__name__ == "TensorboardLogger" else set()
     logger = instantiate(node, _partial_=True)(**kwargs)
+    if cls.__name__ == "TensorboardLogger" and resume_step is not None:
+        _purge_tensorboard(logger, resume_step, before)
+    elif cls.__name__ == "MLFlowLogger":
+        _continue_mlflow(logger, out, resume_step)
     log.info("logging metrics with %s under %s", cls.__name__, out / "metrics")
     return logger
+
+
+def _event_files(out: Path, node) -> list[Path]:
+    folder = Path(node.get("log_dir") or out) / str(node.get("exp_name") or "")
+    return list(folder.glob("events.out.tfevents.*"))
+
+
+def _purge_tensorboard(logger, resume_step: int, before: set[Path]) -> None:
+    """Reopen TorchRL's SummaryWriter with ``purge_step`` (its constructor has no way to pass it): the new event
+    file starts with a ``SessionLog.START`` at ``resume_step + 1``, and TensorBoard's readers drop the events that
+    the earlier files hold from that step on."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    first = logger.experiment
+    first.close()
+    for f in set(Path(first.log_dir).glob("events.out.tfevents.*")) - before:
+        f.unlink()              # the file the first writer opened: only its header, no event
+    logger.experiment = SummaryWriter(log_dir=first.log_dir, purge_step=resume_step + 1)
+
+
+def _continue_mlflow(logger, out: Path, resume_step: int | None) -> None:
+    """Record the new MLflow run in ``metrics/mlflow_run.json``; on a resume, first replay the previous run into it
+    up to ``resume_step`` and afterwards retire the previous run (the module docstring)."""
+    import mlflow
+
+    client = mlflow.MlflowClient(tracking_uri=mlflow.get_tracking_uri())
+    info = logger.experiment.info
+    record = out / MLFLOW_RUN
+    previous = None
+    if resume_step is not None:
+        try:
+            previous = json.loads(record.read_text())["run_id"]
+        except (OSError, ValueError, KeyError, TypeError):
+            log.warning("no MLflow run recorded in %s: the new MLflow run %s holds the steps after iteration %d "
+                        "only", record, info.run_id, resume_step)
+    if previous is not None:
+        previous = _replay_mlflow(client, previous, info, resume_step)
+    record.parent.mkdir(parents=True, exist_ok=True)
+    write_json(record, {"run_id": info.run_id, "experiment_id": info.experiment_id})
+    if previous is not None:
+        _retire_mlflow(client, previous, info.run_id)
+
+
+def _replay_mlflow(client, previous: str, info, resume_step: int) -> str | None:
+    """Copy run ``previous``'s params, tags and metric points of steps <= ``resume_step`` (the last value per step)
+    into the new run; returns ``previous``, or None when the tracking store does not hold it."""
+    from mlflow.entities import Metric, Param, RunTag, ViewType
+    from mlflow.exceptions import MlflowException
+
+    new = info.run_id
+    client.set_tag(new, "memrl.resumed_from", previous)      # first: a cut-short replay is found by this tag
+    try:
+        old = client.get_run(previous)
+    except MlflowException as err:
+        log.warning("the MLflow run %s recorded in the run dir is not in the tracking store %s (%s): the new MLflow "
+                    "run %s holds the steps after iteration %d only", previous, client.tracking_uri, err, new,
+                    resume_step)
+        return None
+    # earlier continuations of the same run that were cut short before recording their id
+    for orphan in client.search_runs([info.experiment_id], f"tags.`memrl.resumed_from` = '{previous}'",
+                                     run_view_type=ViewType.ACTIVE_ONLY):
+        if orphan.info.run_id != new:
+            _retire_mlflow(client, orphan.info.run_id, new)
+    params = [Param(k, v) for k, v in old.data.params.items()]
+    tags = [RunTag(k, v) for k, v in old.data.tags.items()
+            if not k.startswith(("mlflow.", "memrl.resumed_from", "memrl.continued_in"))]
+    tags.append(RunTag("mlflow.runName", old.info.run_name))
+    metrics = []
+    for key in old.data.metrics:
+        last: dict[int, Metric] = {}
+        for m in sorted(client.get_metric_history(previous, key), key=lambda m: m.timestamp):
+            if m.step <= resume_step:
+                last[m.step] = m
+        metrics += [Metric(key, last[s].value, last[s].timestamp, s) for s in sorted(last)]
+    for i in range(0, len(params), _BATCH_PARAMS):
+        client.log_batch(new, params=params[i:i + _BATCH_PARAMS])
+    for i in range(0, len(tags), _BATCH_PARAMS):
+        client.log_batch(new, tags=tags[i:i + _BATCH_PARAMS])
+    for i in range(0, len(metrics), _BATCH_METRICS):
+        client.log_batch(new, metrics=metrics[i:i + _BATCH_METRICS])
+    log.info("MLflow: run %s continues run %s, whose %d metric points up to iteration %d it holds", new, previous,
+             len(metrics), resume_step)
+    return previous
+
+
+def _retire_mlflow(client, run_id: str, successor: str) -> None:
+    """Tag ``run_id`` as continued in ``successor``, mark it KILLED if it still reads RUNNING (its process is gone:
+    the run dir's lock is ours) and soft-delete it."""
+    client.set_tag(run_id, "memrl.continued_in", successor)
+    if client.get_run(run_id).info.status == "RUNNING":
+        client.set_terminated(run_id, status="KILLED")
+    client.delete_run(run_id)
 
 
 def flat_hparams(cfg: DictConfig | Mapping, max_chars: int = MAX_VALUE_CHARS) -> dict[str, bool | int | float | str]:

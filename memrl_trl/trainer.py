@@ -145,7 +145,7 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
         elif writer:
             archive_outputs(out)
         run.begin_segment(changes)
-        logger = build_logger(cfg, out) if writer else None
+        logger = build_logger(cfg, out, resume_step=None if state is None else run.iteration) if writer else None
         pool = p.tasks.train_tasks          # a finite pool of training tasks (per-task logs), or None
         per_task = pool is not None and len(pool) <= MAX_PER_TASK_LOGS
         if state is None and writer:
