@@ -50,6 +50,8 @@ sampler_backend: collector # collector (TorchRL Collector) or direct: the same b
 num_threads: 1             # torch.set_num_threads: the paper-size nets gain nothing from a second thread,
                            # which stalls whenever the other core is busy (benchmarks/results/throughput.md);
                            # null keeps torch's default
+dist_timeout: 300          # torchrun jobs: seconds a process waits for the others at a collective (or for a silent
+                           # rank 0) before the job ends with exit code 4; rank 0's evaluations do not count
 
 hydra:
   run:

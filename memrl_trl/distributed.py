@@ -19,6 +19,20 @@ grouping (in all but extreme cases), so N processes give the bit-identical w of 
 reads :func:`process_group_size` and :class:`TaskShard` from here and stays the same loop.
 
 Backends: gloo on CPU, NCCL when the run's ``device`` is CUDA (each process then uses ``cuda:<LOCAL_RANK>``).
+
+Faults. A collective waits at most ``dist_timeout`` seconds (the config key, :data:`DEFAULT_TIMEOUT_S` by default)
+for the others, so a stopped or hung process (SIGSTOP, a dead node) ends the job like a dead one: the collective
+fails and raises :class:`ProcessGroupLost` (exit code 4). When the group is this module's own
+(:func:`init_from_environment`), a :class:`PeerWatch` thread in each process also
+
+* beats every :data:`BEAT_S` seconds in the job's c10d store, so that the other ranks wait for rank 0's
+  evaluations, however long, outside any collective (:meth:`TaskShard.wait_for_writer`) and give up only when
+  rank 0 has stopped or been silent for ``dist_timeout``;
+* tells a SIGTERM that torchrun sends to the remaining processes after one of them failed from a SIGTERM to the
+  whole job (:meth:`PeerWatch.lost_peer`: is any other process silent without having been interrupted itself?),
+  so that the survivors of a lost process exit with 4 and those of an interrupted job with 143;
+* under torchrun, stops this process with SIGTERM when the agent that started it dies (it is then no longer this
+  process's parent): the run saves its last complete iteration instead of training on unsupervised.
 """
 
 from __future__ import annotations
@@ -27,24 +41,170 @@ import datetime
 import logging
 import math
 import os
+import signal
+import threading
+import time
 from dataclasses import dataclass
 
 import torch
 import torch.distributed as dist
 from tensordict import TensorDict, TensorDictBase
 
-__all__ = ["ProcessGroupLost", "TaskShard", "export_submitit_environment", "init_from_environment",
-           "launched_world_size", "process_group_size", "process_seed", "split"]
+__all__ = ["BEAT_S", "DEFAULT_TIMEOUT_S", "PeerWatch", "ProcessGroupLost", "TaskShard", "export_submitit_environment",
+           "init_from_environment", "launched_world_size", "leave_process_group", "peer_watch", "process_group_size",
+           "process_seed", "record_stop", "split"]
 
 log = logging.getLogger(__name__)
 
-#: how long a process waits for the others at a collective before it gives up: rank 0's evaluations run while
-#: the others wait at the next iteration's first all-reduce, so this is far above any evaluation's length
-TIMEOUT = datetime.timedelta(minutes=60)
+#: the default of the config key ``dist_timeout``: how many seconds a process waits for the others at a collective
+#: (or for a silent rank 0) before it gives up with :class:`ProcessGroupLost`
+DEFAULT_TIMEOUT_S = 300.0
+#: how often each process's :class:`PeerWatch` beats (and checks its parent), in seconds
+BEAT_S = 1.0
 
 
 class ProcessGroupLost(RuntimeError):
     """A collective failed: another process of the job died or was stopped (its own log says why)."""
+
+
+class PeerWatch:
+    """Heartbeats and stop records of the processes of a job, in its c10d store (under ``memrl/<n>/``).
+
+    A daemon thread sets ``beat/<rank>`` every :data:`BEAT_S` seconds; a process that stops records why
+    (:meth:`record`: ``interrupted``, ``lost``, ``diverged``, ``failed``); a process killed by SIGKILL, or stopped
+    by SIGSTOP, only stops beating. With ``watch_parent`` (torchrun's workers), the thread also sends this process
+    SIGTERM once its parent, the agent, is gone.
+
+    Args:
+        store: the job's store (every process passes the same one, with the same prefix).
+        rank: this process's rank.
+        world_size: the number of processes.
+        timeout_s: how long another process may be silent before it counts as lost.
+        watch_parent: stop this process (SIGTERM) when its parent process dies.
+    """
+
+    def __init__(self, store, rank: int, world_size: int, timeout_s: float, watch_parent: bool = False):
+        self.store, self.rank, self.world_size, self.timeout_s = store, rank, world_size, float(timeout_s)
+        self.parent = os.getppid() if watch_parent else None
+        self.agent_lost = False
+        self._beats = 0
+        self._stop = threading.Event()
+        self._beat()
+        self._thread = threading.Thread(target=self._run, name="memrl-peer-watch", daemon=True)
+        self._thread.start()
+
+    def _beat(self) -> None:
+        try:
+            self.store.set(f"beat/{self.rank}", str(self._beats))
+            self._beats += 1
+        except Exception:       # the store's host is gone (the agent, or rank 0): the others notice
+            pass
+
+    def _run(self) -> None:
+        while not self._stop.wait(BEAT_S):
+            if self.parent is not None and os.getppid() != self.parent:
+                log.error("the torchrun agent (pid %d) that started process %d is gone: this process stops, as "
+                          "if by SIGTERM", self.parent, self.rank)
+                self.parent, self.agent_lost = None, True
+                os.kill(os.getpid(), signal.SIGTERM)
+            if not self.agent_lost:         # the agent hosted the store: no one to beat for
+                self._beat()
+
+    def close(self) -> None:
+        """Stop the thread (the records stay in the store)."""
+        self._stop.set()
+        self._thread.join(timeout=2 * BEAT_S)
+
+    def record(self, outcome: str) -> None:
+        """Record why this process stops, for the others to read (:meth:`lost_peer`, :meth:`wait_for`)."""
+        if self.agent_lost:
+            return
+        try:
+            self.store.set(f"stop/{self.rank}", outcome)
+        except Exception:       # the store is gone: nothing to tell
+            pass
+
+    def _get(self, key: str) -> str | None:
+        return self.store.get(key).decode() if self.store.check([key]) else None
+
+    def lost_peer(self, grace: float = 3 * BEAT_S) -> str | None:
+        """Which part of the job is gone, as words (``"process 1"``, ``"the torchrun agent"``), or None when every
+        other process still beats or stopped on a signal of its own, within ``grace`` seconds.
+
+        Asked after a SIGTERM: torchrun sends it to the remaining processes once one has failed, as it does to all
+        of them when the job itself is stopped; a process that neither beats nor recorded an interrupt tells the
+        first case from the second. An unreachable store counts as lost (its host is the agent or rank 0).
+        """
+        if self.agent_lost:
+            return "the torchrun agent"
+        peers = [r for r in range(self.world_size) if r != self.rank]
+        try:
+            first = {r: self._get(f"beat/{r}") for r in peers}
+            deadline = time.monotonic() + grace
+            while True:
+                for r in list(peers):
+                    outcome = self._get(f"stop/{r}")
+                    if outcome == "interrupted" or (outcome is None and self._get(f"beat/{r}") != first[r]):
+                        peers.remove(r)            # interrupted too, or alive
+                    elif outcome is not None:
+                        return f"process {r} (it stopped: {outcome})"
+                if not peers:
+                    return None
+                if time.monotonic() > deadline:
+                    return f"process {peers[0]} (silent for {grace:.0f} s)"
+                time.sleep(0.1)
+        except Exception as err:
+            return f"the job's store, whose host (the torchrun agent or rank 0) is gone ({err})"
+
+    def post(self, key: str) -> None:
+        """Set ``key`` for :meth:`wait_for`."""
+        self.store.set(f"note/{key}", "1")
+
+    def wait_for(self, key: str, source: int = 0, check=None) -> None:
+        """Wait until process ``source`` posts ``key``, calling ``check()`` (e.g. a signal check) meanwhile; raise
+        :class:`ProcessGroupLost` when it stops first or is silent for ``timeout_s``."""
+        last, since = None, time.monotonic()
+        while True:
+            if check is not None:
+                check()
+            try:
+                if self.store.check([f"note/{key}"]):
+                    return
+                outcome, beat = self._get(f"stop/{source}"), self._get(f"beat/{source}")
+            except Exception as err:
+                raise ProcessGroupLost(f"process {self.rank} of {self.world_size} lost the job's store ({err}). "
+                                       f"Another process stopped; its own log says why.") from err
+            if outcome is not None:
+                raise ProcessGroupLost(f"process {self.rank} of {self.world_size}: process {source} stopped "
+                                       f"({outcome}); its own log says why.")
+            if beat != last:
+                last, since = beat, time.monotonic()
+            elif time.monotonic() - since > self.timeout_s:
+                raise ProcessGroupLost(f"process {self.rank} of {self.world_size}: process {source} has been silent "
+                                       f"for {self.timeout_s:g} s (dist_timeout); stopped or hung.")
+            time.sleep(0.05)
+
+
+#: this process's watch, while it is in a process group of this module's own
+_WATCH: PeerWatch | None = None
+#: how many groups this process has joined (the store's prefix: one job may train several times)
+_GENERATION = 0
+
+
+def peer_watch() -> PeerWatch | None:
+    """The :class:`PeerWatch` of the process group :func:`init_from_environment` set up; None without one."""
+    return _WATCH
+
+
+def record_stop(err: BaseException) -> None:
+    """Record in the job's store why this process's run stops (``err``), for the other processes to read."""
+    if _WATCH is None:
+        return
+    from memrl_trl.validation import NonFiniteError
+
+    outcome = "interrupted" if isinstance(err, KeyboardInterrupt) else "lost" if isinstance(err, ProcessGroupLost) \
+        else "diverged" if isinstance(err, NonFiniteError) else "failed"
+    _WATCH.record(outcome)
 
 
 def process_seed(seed: int, rank: int, iteration: int) -> int:
@@ -90,13 +250,16 @@ def process_group_size() -> int:
     return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
 
 
-def init_from_environment(device: str = "cpu") -> bool:
+def init_from_environment(device: str = "cpu", timeout_s: float = DEFAULT_TIMEOUT_S) -> bool:
     """Join the process group that torchrun (or ``submitit``'s exported environment) describes.
 
-    Returns ``True`` if this call initialised it (the caller then destroys it when done); ``False`` when the job has
-    one process or a group already exists (its owner set it up). The backend is NCCL for a CUDA ``device``, gloo
-    otherwise; with NCCL this process's CUDA device is ``cuda:<LOCAL_RANK>``.
+    Returns ``True`` if this call initialised it (the caller then leaves it with :func:`leave_process_group`);
+    ``False`` when the job has one process or a group already exists (its owner set it up, with its own timeout,
+    and no :class:`PeerWatch` runs). The backend is NCCL for a CUDA ``device``, gloo otherwise; with NCCL this
+    process's CUDA device is ``cuda:<LOCAL_RANK>``. Collectives (and the rendezvous) wait at most ``timeout_s``
+    seconds for the other processes.
     """
+    global _WATCH, _GENERATION
     if launched_world_size() <= 1 or (dist.is_available() and dist.is_initialized()):
         return False
     if not dist.is_available():
@@ -110,10 +273,26 @@ def init_from_environment(device: str = "cpu") -> bool:
     cuda = str(device).startswith("cuda")
     if cuda:
         torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
-    dist.init_process_group("nccl" if cuda else "gloo", timeout=TIMEOUT)
-    log.info("process %d of %d joined the %s process group", dist.get_rank(), dist.get_world_size(),
-             dist.get_backend())
+    timeout = datetime.timedelta(seconds=float(timeout_s))
+    # the rendezvous that init_process_group("env://") would do, to keep the store for the PeerWatch
+    store, rank, world_size = next(dist.rendezvous("env://", timeout=timeout))
+    dist.init_process_group("nccl" if cuda else "gloo", store=dist.PrefixStore("default_pg", store), rank=rank,
+                            world_size=world_size, timeout=timeout)
+    _GENERATION += 1
+    _WATCH = PeerWatch(dist.PrefixStore(f"memrl/{_GENERATION}", store), rank, world_size, timeout_s,
+                       watch_parent="TORCHELASTIC_RUN_ID" in os.environ)
+    log.info("process %d of %d joined the %s process group (dist_timeout %g s)", dist.get_rank(),
+             dist.get_world_size(), dist.get_backend(), timeout_s)
     return True
+
+
+def leave_process_group() -> None:
+    """Stop the :class:`PeerWatch` and destroy the process group that :func:`init_from_environment` set up."""
+    global _WATCH
+    if _WATCH is not None:
+        _WATCH.close()
+        _WATCH = None
+    dist.destroy_process_group()
 
 
 def split(total: int, world_size: int, rank: int) -> tuple[int, int]:
@@ -261,6 +440,19 @@ class TaskShard:
         full = torch.zeros(self.total, *x.shape[1:], dtype=torch.float64, device=x.device)
         full[self.slots.start:self.slots.stop] = x.detach().to(torch.float64)
         return self._all_reduce(full).to(x.dtype)
+
+    def post_writer(self, key: str) -> None:
+        """Rank 0: tell the others that ``key`` is done (e.g. an evaluation), for :meth:`wait_for_writer`."""
+        if self.distributed and self.is_writer and _WATCH is not None:
+            _WATCH.post(key)
+
+    def wait_for_writer(self, key: str, check=None) -> None:
+        """The other ranks: wait until rank 0 posts ``key`` (:meth:`post_writer`), calling ``check()`` meanwhile,
+        outside any collective, so that an evaluation of any length passes; :class:`ProcessGroupLost` once rank 0
+        stopped or has been silent for ``dist_timeout``. Without a :class:`PeerWatch` (a group of the caller's
+        own) this returns at once and the next collective waits instead."""
+        if self.distributed and not self.is_writer and _WATCH is not None:
+            _WATCH.wait_for(key, 0, check)
 
     def broadcast(self, obj):
         """Rank 0's ``obj`` on every process (``obj`` itself with one process)."""

@@ -22,7 +22,7 @@ import torch
 from tensordict import TensorDictBase
 
 from memrl_trl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from memrl_trl.distributed import ProcessGroupLost, TaskShard
+from memrl_trl.distributed import ProcessGroupLost, TaskShard, peer_watch
 from memrl_trl.envs.family import SupportsFigures, flat_task_fields, random_generators
 from memrl_trl.interrupts import RunInterrupted, Signals, SignalStop
 from memrl_trl.plotting import plot_inner_step_curves, plot_learning_curve
@@ -260,7 +260,10 @@ class Run:
         evaluation or a save): save the last complete iteration (``snapshot``) and raise the error that says what
         the checkpoint holds and how to go on. Returns (for the caller to re-raise ``err``) when ``err`` is none of
         a signal, a divergence or a lost process, or a KeyboardInterrupt that no handler of ours saw."""
-        if isinstance(err, (SignalStop, KeyboardInterrupt)) or signals.received:
+        lost = self._peer_lost(signals)
+        if lost is not None:
+            err = lost
+        elif isinstance(err, (SignalStop, KeyboardInterrupt)) or signals.received:
             saved = self.save_last_complete(snapshot, signals)
             if not signals.received:
                 # a KeyboardInterrupt that no handler of ours saw (train() off the main thread, or raised by code)
@@ -295,6 +298,19 @@ class Run:
                 (f" {self.ckpt_path} holds iteration {saved}: run the same command again to resume from it (with "
                  f"any number of processes).")
             raise ProcessGroupLost(f"{err}{kept}") from None
+
+    def _peer_lost(self, signals: Signals) -> ProcessGroupLost | None:
+        """After a signal in a job of several processes: the loss of a process that made torchrun send it (its
+        SIGTERM to the remaining processes once one failed), or None for a signal to the job itself."""
+        watch = peer_watch()
+        if not (signals.received and self.shard.distributed and watch is not None):
+            return None
+        gone = watch.lost_peer()
+        if gone is None:
+            return None
+        return ProcessGroupLost(f"process {self.shard.rank} of {self.shard.world_size} lost {gone} of this job, "
+                                f"hence the signal {signals.signum} it received. Another process stopped; its own "
+                                f"log says why.")
 
     def summary(self, wall_time: float) -> dict:
         """The run's summary: per evaluation task its parameters and returns, and the means over tasks."""

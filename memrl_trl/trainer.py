@@ -42,6 +42,8 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import threading
 import time
 from pathlib import Path
 
@@ -51,7 +53,16 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from memrl_trl.build import apply_transition_budget, assemble, build
-from memrl_trl.distributed import TaskShard, export_submitit_environment, init_from_environment, process_seed
+from memrl_trl.distributed import (
+    DEFAULT_TIMEOUT_S,
+    ProcessGroupLost,
+    TaskShard,
+    export_submitit_environment,
+    init_from_environment,
+    leave_process_group,
+    process_seed,
+    record_stop,
+)
 from memrl_trl.envs.family import task_index
 from memrl_trl.interrupts import Signals
 from memrl_trl.loggers import build_logger, close_logger, log_hparams
@@ -97,7 +108,7 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
     export_submitit_environment()
     check_run_config(cfg)                   # the one check of the config: before anything is built or written
     cfg = apply_transition_budget(cfg)
-    owns_group = init_from_environment(str(cfg.get("device", "cpu")))
+    owns_group = init_from_environment(str(cfg.get("device", "cpu")), cfg.get("dist_timeout", DEFAULT_TIMEOUT_S))
     try:
         out = _output_dir(out_dir)
         if dist.is_initialized() and dist.get_rank() > 0:       # the other processes write nothing
@@ -106,9 +117,15 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None) -> dict:
         out.mkdir(parents=True, exist_ok=True)
         with RunLock(out), Signals() as signals:
             return _train(cfg, out, signals)
+    except ProcessGroupLost:
+        if "TORCHELASTIC_RUN_ID" in os.environ and threading.current_thread() is threading.main_thread():
+            # torchrun sends SIGTERM to the remaining processes once one has failed: arriving while this one exits,
+            # it would turn the exit code 4 into a death by SIGTERM (the process ends now in any case)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise
     finally:
         if owns_group:
-            dist.destroy_process_group()
+            leave_process_group()
 
 
 def _output_dir(out_dir) -> Path:
@@ -152,6 +169,9 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
             log_hparams(logger, cfg)
             log_evaluation(logger, evaluator, run.evaluate())
             run.save()
+        # the other processes wait for rank 0's logger and t = 0 evaluation outside any collective (however long)
+        shard.post_writer("ready")
+        shard.wait_for_writer("ready", signals.check)
         if shard.distributed and writer:
             log.info("%d processes: each runs %s of the %d tasks of a meta-batch", shard.world_size,
                      "about " + str(shard.size) if shard.total % shard.world_size else shard.size, shard.total)
@@ -217,20 +237,32 @@ def _train(cfg: DictConfig, out: Path, signals: Signals) -> dict:
                             logger.log_scalar(f"train/task_{j}/pre_adaptation_return", r0, step=t)
                             logger.log_scalar(f"train/task_{j}/adapted_return", r1, step=t)
             in_step = False         # evaluate and checkpoint
-            if writer and (t % cfg.eval_interval == 0 or t == cfg.iterations):
-                signals.check()             # an evaluation can be long: a signal that came meanwhile stops first
-                entry = run.evaluate()
-                log_evaluation(logger, evaluator, entry)
-                bar.set_postfix({evaluator.headline: f"{entry['mean'][evaluator.headline]:.3f}"})
+            if t % cfg.eval_interval == 0 or t == cfg.iterations:
+                if writer:
+                    signals.check()         # an evaluation can be long: a signal that came meanwhile stops first
+                    entry = run.evaluate()
+                    log_evaluation(logger, evaluator, entry)
+                    bar.set_postfix({evaluator.headline: f"{entry['mean'][evaluator.headline]:.3f}"})
+                    shard.post_writer(f"evaluated/{t}")
+                else:
+                    shard.wait_for_writer(f"evaluated/{t}", signals.check)
             if t % cfg.checkpoint_interval == 0 or t == cfg.iterations:
                 run.save()
             bar.update(1)
     except BaseException as err:
-        run.stop(err, snapshot, signals, in_step)      # raises what says what was saved, for the errors it knows
+        try:
+            run.stop(err, snapshot, signals, in_step)  # raises what says what was saved, for the errors it knows
+        except BaseException as final:
+            record_stop(final)                          # for the other processes of a job (PeerWatch)
+            raise
+        record_stop(err)
         raise
     finally:
         if bar is not None:
             bar.close()
         close_logger(logger)
         p.close()
-    return shard.broadcast(run.finish() if writer else None)     # the other processes get rank 0's summary
+    summary = run.finish() if writer else None
+    shard.post_writer("finished")           # the figures and the summary: as long as they take
+    shard.wait_for_writer("finished")
+    return shard.broadcast(summary)         # the other processes get rank 0's summary

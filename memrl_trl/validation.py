@@ -88,6 +88,7 @@ def check_run_config(cfg: DictConfig) -> None:
     Checked: exactly one of ``iterations`` and ``transitions`` set (an integer >= 1; ``transitions`` needs an env
     with ``num_trajectories`` and ``horizon``), ``eval_interval``, ``checkpoint_interval`` (integers >= 1),
     ``seed`` (an integer in [0, 2^31 - 1]), ``gamma`` (in (0, 1]), ``num_threads`` (null or an integer >= 1),
+    ``dist_timeout`` (a number of seconds > 0),
     ``device`` and ``env.device`` (cpu, cuda, cuda:<i>), ``resume``, ``progress``, ``exact`` (booleans),
     ``on_nonfinite`` (stop or skip), ``algo.meta_batch_size`` (an integer >= 1), ``inner.steps`` (an integer >= 1),
     ``inner.beta`` (finite, > 0), ``inner.nu`` (finite, >= 0), and every number under ``algo`` and ``inner``
@@ -124,6 +125,9 @@ def check_run_config(cfg: DictConfig) -> None:
         raise ConfigError(f"gamma must be in (0, 1]; got {gamma!r}.")
     if cfg.get("num_threads") is not None:
         _integer("num_threads", cfg.num_threads, 1)
+    if "dist_timeout" in cfg and not _real("dist_timeout (seconds)", cfg.dist_timeout) > 0:
+        raise ConfigError(f"dist_timeout (seconds a process of a torchrun job waits for the others) must be > 0; "
+                          f"got {cfg.dist_timeout!r}.")
     for key in ("resume", "progress", "exact"):
         if key in cfg:
             _boolean(key, cfg[key])

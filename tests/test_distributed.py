@@ -1,5 +1,6 @@
 """Task-parallel training: ``torchrun --nproc_per_node=2 train.py`` ends with the w of ``python train.py`` (bit for
-bit), for every meta-algorithm; a process that dies ends the job with a message and a checkpoint that resumes."""
+bit), for every meta-algorithm; a process that dies or is stopped ends the job with exit code 4 on the others, a
+message and a checkpoint that resumes, and the workers end when the torchrun agent dies."""
 
 import json
 import os
@@ -13,13 +14,18 @@ import pytest
 import torch
 
 from memrl_trl import cli
+from memrl_trl import distributed as distributed_module
 from memrl_trl.checkpoint import load_checkpoint
-from memrl_trl.distributed import TaskShard, split
+from memrl_trl.distributed import PeerWatch, ProcessGroupLost, TaskShard, split
 from memrl_trl.trainer import train
 from memrl_trl.validation import ConfigError, check_run_config
 from tests.helpers import PAPER, ROOT, TINY, assert_close_run, assert_same_run, compose_cfg
 
 TORCHRUN = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2"]
+
+
+#: train.py that records each process's exit code in RECORD_DIR/rank<r> (torchrun reports only the job's)
+EXIT_RECORDER = ROOT / "tests" / "distributed_exit.py"
 
 
 def _torchrun(args, cwd, timeout=240):
@@ -66,6 +72,41 @@ def test_a_config_that_cannot_be_split_is_refused_before_anything_runs(monkeypat
     with pytest.raises(ConfigError, match="on_nonfinite=stop"):
         check_run_config(compose_cfg([*TINY, "on_nonfinite=skip"]))
     check_run_config(compose_cfg(TINY))          # B = 2 tasks on 2 processes is fine
+    for bad in ("0", "-5", "nan"):
+        with pytest.raises(ConfigError, match="dist_timeout"):
+            check_run_config(compose_cfg([*TINY, f"dist_timeout={bad}"]))
+
+
+def test_the_peer_watch_tells_a_lost_process_from_an_interrupted_one_and_waits_for_rank_0(monkeypatch):
+    """Two PeerWatches on one in-process store: a process that beats, or that recorded an interrupt, is not lost;
+    one that stopped beating without a record is (a SIGKILL), as is one that recorded another outcome."""
+    import torch.distributed as dist
+
+    monkeypatch.setattr(distributed_module, "BEAT_S", 0.02)
+    store = dist.HashStore()
+    zero, one = PeerWatch(store, 0, 2, timeout_s=0.3), PeerWatch(store, 1, 2, timeout_s=0.3)
+    try:
+        assert zero.lost_peer(grace=0.5) is None                      # process 1 beats
+        one.close()
+        assert zero.lost_peer(grace=0.2) == "process 1 (silent for 0 s)"
+        one.record("interrupted")
+        assert zero.lost_peer(grace=0.2) is None                       # a signal to the whole job
+        one.record("lost")
+        assert zero.lost_peer(grace=0.2) == "process 1 (it stopped: lost)"
+        # the other ranks wait for rank 0's evaluation, and give up when it stops or goes silent
+        zero.post("evaluated/5")
+        one.wait_for("evaluated/5", 0)
+        checks = []
+        with pytest.raises(ProcessGroupLost, match="process 0 has been silent for 0.3 s"):
+            zero.close()
+            one.wait_for("evaluated/6", 0, check=lambda: checks.append(1))
+        assert checks                                                  # signals were checked meanwhile
+        zero.record("diverged")
+        with pytest.raises(ProcessGroupLost, match=r"process 0 stopped \(diverged\)"):
+            one.wait_for("evaluated/6", 0)
+    finally:
+        zero.close()
+        one.close()
 
 
 def test_the_command_line_of_each_process(monkeypatch):
@@ -152,29 +193,65 @@ def _worker_pids(agent: subprocess.Popen) -> dict[int, int]:
     return out
 
 
+def _start_job(tmp_path, args, iteration: int):
+    """A torchrun job of 2 processes through :data:`EXIT_RECORDER`, once its checkpoint holds ``iteration``:
+    (the agent, the run dir, the records' dir, rank -> worker pid)."""
+    run, records = tmp_path / "run", tmp_path / "exit_codes"
+    records.mkdir()
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    agent = subprocess.Popen([*TORCHRUN, str(EXIT_RECORDER), str(records), *args, f"hydra.run.dir={run}"],
+                             cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             start_new_session=True)
+    ckpt = run / "checkpoints" / "last.pt"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (ckpt.exists() and load_checkpoint(ckpt)["iteration"] >= iteration):
+        assert agent.poll() is None, agent.stdout.read()[-3000:]
+        time.sleep(0.05)
+    assert ckpt.exists(), "the job saved no checkpoint"
+    return agent, run, records, _worker_pids(agent)
+
+
+def _end_job(agent) -> None:
+    """Kill what is left of a job (its process group: the agent and its workers)."""
+    try:
+        os.killpg(agent.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    agent.wait(10)
+
+
+def _exit_codes(records: Path) -> dict[int, int]:
+    return {int(f.name[4:]): int(f.read_text()) for f in records.iterdir()}
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie that no one reaps does not)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, IndexError):
+        return False
+    return state not in ("Z", "X")
+
+
 @pytest.mark.slow
 def test_a_killed_process_ends_the_job_with_a_message_and_a_checkpoint_that_resumes(tmp_path):
+    """SIGKILL on rank 1: rank 0 exits with 4 (not 143, although torchrun then sends it SIGTERM), and torchrun
+    with 1, reporting rank 0's 4."""
     args = [*TINY, "iterations=40", "eval_interval=100", "checkpoint_interval=1"]
-    run = tmp_path / "run"
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    agent = subprocess.Popen([*TORCHRUN, str(ROOT / "train.py"), *args, f"hydra.run.dir={run}"], cwd=tmp_path,
-                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    agent, run, records, pids = _start_job(tmp_path, args, 3)
+    ckpt = run / "checkpoints" / "last.pt"
     try:
-        ckpt = run / "checkpoints" / "last.pt"
-        deadline = time.time() + 120
-        while time.time() < deadline and not (ckpt.exists() and load_checkpoint(ckpt)["iteration"] >= 3):
-            time.sleep(0.05)
-        assert ckpt.exists(), "the job saved no checkpoint"
-        os.kill(_worker_pids(agent)[1], signal.SIGKILL)
+        os.kill(pids[1], signal.SIGKILL)
         output, _ = agent.communicate(timeout=120)
     finally:
-        if agent.poll() is None:
-            agent.kill()
-    assert agent.returncode != 0
+        _end_job(agent)
+    assert agent.returncode == 1, output[-3000:]                        # torchrun's code when a worker failed
+    assert _exit_codes(records) == {0: cli.EXIT_LOST}, output[-3000:]
+    assert "exitcode  : 4 (pid" in output                              # torchrun's report names rank 0's code
     saved = load_checkpoint(ckpt)["iteration"]
     assert 3 <= saved < 40
-    assert "lost the others of this job" in output or "SIGTERM" in output, output[-3000:]
-    assert f"holds iteration {saved}" in output or f"saved iteration {saved}" in output, output[-3000:]
+    assert "lost the others of this job" in output or "lost process 1" in output, output[-3000:]
+    assert f"holds iteration {saved}" in output, output[-3000:]
     # the same command resumes it, here with one process, and ends with the w of an uninterrupted run
     proc = subprocess.run([sys.executable, str(ROOT / "train.py"), *args, f"hydra.run.dir={run}"], cwd=tmp_path,
                           capture_output=True, text=True, timeout=240)
@@ -183,3 +260,49 @@ def test_a_killed_process_ends_the_job_with_a_message_and_a_checkpoint_that_resu
     uninterrupted = tmp_path / "uninterrupted"
     train(compose_cfg(args), uninterrupted)
     assert_same_run(uninterrupted, run)       # w, the evaluations and the metrics, each step logged once
+
+
+@pytest.mark.slow
+def test_a_stopped_process_ends_the_job_after_dist_timeout_with_exit_4_and_the_checkpoint(tmp_path):
+    """SIGSTOP on rank 1 (a hung process: it neither dies nor answers): rank 0's collective gives up after
+    dist_timeout = 5 s and it exits with 4, its checkpoint intact; continued, rank 1 exits with 4 too."""
+    args = [*TINY, "iterations=100000", "eval_interval=100000", "checkpoint_interval=1", "dist_timeout=5"]
+    agent, run, records, pids = _start_job(tmp_path, args, 1)
+    try:
+        os.kill(pids[1], signal.SIGSTOP)
+        stopped = time.monotonic()
+        while not (records / "rank0").exists():
+            assert time.monotonic() - stopped < 30, "rank 0 did not end within 30 s of dist_timeout = 5 s"
+            time.sleep(0.05)
+        waited = time.monotonic() - stopped
+        os.kill(pids[1], signal.SIGCONT)        # else torchrun waits 30 s before it sends SIGKILL
+        output, _ = agent.communicate(timeout=60)
+    finally:
+        _end_job(agent)
+    assert 4 <= waited < 30
+    assert agent.returncode == 1, output[-3000:]
+    assert _exit_codes(records) == {0: cli.EXIT_LOST, 1: cli.EXIT_LOST}, output[-3000:]
+    saved = load_checkpoint(run / "checkpoints" / "last.pt")["iteration"]
+    assert saved >= 1
+    assert f"holds iteration {saved}" in output, output[-3000:]
+
+
+@pytest.mark.slow
+def test_killing_the_torchrun_agent_ends_its_workers_with_the_checkpoint(tmp_path):
+    """SIGKILL on torchrun itself: its workers notice that their parent is gone and stop within seconds (exit 4,
+    rank 0 saving the last complete iteration) instead of training on to the end."""
+    args = [*TINY, "iterations=100000", "eval_interval=100000", "checkpoint_interval=1"]
+    agent, run, records, pids = _start_job(tmp_path, args, 1)
+    try:
+        os.kill(agent.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        while any(_running(pid) for pid in pids.values()):
+            assert time.monotonic() - killed < 30, "the workers still run 30 s after their agent died"
+            time.sleep(0.05)
+        output = agent.stdout.read()
+    finally:
+        _end_job(agent)
+    assert _exit_codes(records) == {0: cli.EXIT_LOST, 1: cli.EXIT_LOST}, output[-3000:]
+    saved = load_checkpoint(run / "checkpoints" / "last.pt")["iteration"]
+    assert saved >= 1 and not (run / "summary.json").exists()
+    assert "lost the torchrun agent" in output and f"holds iteration {saved}" in output, output[-3000:]
