@@ -33,9 +33,10 @@ What a run guarantees:
 * Several processes (``torchrun --nproc_per_node=N train.py ...``, :mod:`memrl_trl.distributed`): each process
   runs its share of every meta-batch, the meta-directions and metrics are means over the whole meta-batch
   (all-reduced), and for the same seed the run ends with the same w as one process. Rank 0 alone evaluates and
-  writes the run directory. A process that dies ends the job: the others stop at their next collective with
-  :class:`~memrl_trl.distributed.ProcessGroupLost`, rank 0 first saving the last complete iteration, so the same
-  command resumes it (with any number of processes).
+  writes the run directory. A process that dies, or hangs for ``dist_timeout`` seconds, ends the job: the others
+  stop with :class:`~memrl_trl.distributed.ProcessGroupLost` (exit code 4), rank 0 first saving the last complete
+  iteration, so the same command resumes it (with any number of processes); so does the death of the torchrun
+  agent. Rank 0's evaluations do not count against ``dist_timeout`` (:class:`~memrl_trl.distributed.PeerWatch`).
 """
 
 from __future__ import annotations

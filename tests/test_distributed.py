@@ -306,3 +306,19 @@ def test_killing_the_torchrun_agent_ends_its_workers_with_the_checkpoint(tmp_pat
     saved = load_checkpoint(run / "checkpoints" / "last.pt")["iteration"]
     assert saved >= 1 and not (run / "summary.json").exists()
     assert "lost the torchrun agent" in output and f"holds iteration {saved}" in output, output[-3000:]
+
+
+@pytest.mark.slow
+def test_sigterm_to_torchrun_stops_every_process_with_143_and_the_checkpoint(tmp_path):
+    """SIGTERM on torchrun (you, or SLURM, stopping the job): torchrun forwards it to its workers, which all find
+    that no other process was lost (each beats, or recorded its own interrupt) and exit with 143, not 4."""
+    args = [*TINY, "iterations=100000", "eval_interval=100000", "checkpoint_interval=1"]
+    agent, run, records, _ = _start_job(tmp_path, args, 1)
+    try:
+        os.kill(agent.pid, signal.SIGTERM)
+        output, _ = agent.communicate(timeout=60)
+    finally:
+        _end_job(agent)
+    assert _exit_codes(records) == {0: 143, 1: 143}, output[-3000:]
+    saved = load_checkpoint(run / "checkpoints" / "last.pt")["iteration"]
+    assert f"SIGTERM received: saved iteration {saved}" in output, output[-3000:]
