@@ -71,7 +71,8 @@ class PeerWatch:
     """Heartbeats and stop records of the processes of a job, in its c10d store (under ``memrl/<n>/``).
 
     A daemon thread sets ``beat/<rank>`` every :data:`BEAT_S` seconds; a process that stops records why
-    (:meth:`record`: ``interrupted``, ``lost``, ``diverged``, ``failed``); a process killed by SIGKILL, or stopped
+    (:meth:`record`: ``interrupted``, ``lost``, or the error's class, e.g. ``NonFiniteError``); a process killed by
+    SIGKILL, or stopped
     by SIGSTOP, only stops beating. With ``watch_parent`` (torchrun's workers), the thread also sends this process
     SIGTERM once its parent, the agent, is gone.
 
@@ -200,10 +201,8 @@ def record_stop(err: BaseException) -> None:
     """Record in the job's store why this process's run stops (``err``), for the other processes to read."""
     if _WATCH is None:
         return
-    from memrl_trl.validation import NonFiniteError
-
     outcome = "interrupted" if isinstance(err, KeyboardInterrupt) else "lost" if isinstance(err, ProcessGroupLost) \
-        else "diverged" if isinstance(err, NonFiniteError) else "failed"
+        else type(err).__name__            # e.g. NonFiniteError
     _WATCH.record(outcome)
 
 
