@@ -72,8 +72,7 @@ class PeerWatch:
 
     A daemon thread sets ``beat/<rank>`` every :data:`BEAT_S` seconds; a process that stops records why
     (:meth:`record`: ``interrupted``, ``lost``, or the error's class, e.g. ``NonFiniteError``); a process killed by
-    SIGKILL, or stopped
-    by SIGSTOP, only stops beating. With ``watch_parent`` (torchrun's workers), the thread also sends this process
+    SIGKILL, or stopped by SIGSTOP, only stops beating. With ``watch_parent`` (torchrun's workers), the thread also sends this process
     SIGTERM once its parent, the agent, is gone.
 
     Args:
