@@ -55,6 +55,8 @@ trust_targets: []          # modules of yours (or single targets) that the saved
                            # may name, beyond memrl_trl, torch.optim/nn/distributions, torchrl and tensordict
                            # (memrl_trl/trust.py); e.g. 'trust_targets=[mymodule]'. Read from this command only,
                            # never from a checkpoint; a target this command's own config names is trusted anyway
+dist_timeout: 300          # torchrun jobs: seconds a process waits for the others at a collective (or for a silent
+                           # rank 0) before the job ends with exit code 4; rank 0's evaluations do not count
 
 hydra:
   output_subdir: null        # Hydra writes no .hydra/ before the run holds the run dir's lock: the run writes

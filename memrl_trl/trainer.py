@@ -35,15 +35,18 @@ What a run guarantees:
 * Several processes (``torchrun --nproc_per_node=N train.py ...``, :mod:`memrl_trl.distributed`): each process
   runs its share of every meta-batch, the meta-directions and metrics are means over the whole meta-batch
   (all-reduced), and for the same seed the run ends with the same w as one process. Rank 0 alone evaluates and
-  writes the run directory. A process that dies ends the job: the others stop at their next collective with
-  :class:`~memrl_trl.distributed.ProcessGroupLost`, rank 0 first saving the last complete iteration, so the same
-  command resumes it (with any number of processes).
+  writes the run directory. A process that dies, or hangs for ``dist_timeout`` seconds, ends the job: the others
+  stop with :class:`~memrl_trl.distributed.ProcessGroupLost` (exit code 4), rank 0 first saving the last complete
+  iteration, so the same command resumes it (with any number of processes); so does the death of the torchrun
+  agent. Rank 0's evaluations do not count against ``dist_timeout`` (:class:`~memrl_trl.distributed.PeerWatch`).
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -54,7 +57,16 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from memrl_trl.build import apply_transition_budget, assemble, build
-from memrl_trl.distributed import TaskShard, export_submitit_environment, init_from_environment, process_seed
+from memrl_trl.distributed import (
+    DEFAULT_TIMEOUT_S,
+    ProcessGroupLost,
+    TaskShard,
+    export_submitit_environment,
+    init_from_environment,
+    leave_process_group,
+    process_seed,
+    record_stop,
+)
 from memrl_trl.envs.family import task_index
 from memrl_trl.interrupts import Signals
 from memrl_trl.loggers import build_logger, close_logger, log_hparams
@@ -107,7 +119,7 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None, *,
     export_submitit_environment()
     check_run_config(cfg)                   # the one check of the config: before anything is built or written
     cfg = apply_transition_budget(cfg)
-    owns_group = init_from_environment(str(cfg.get("device", "cpu")))
+    owns_group = init_from_environment(str(cfg.get("device", "cpu")), cfg.get("dist_timeout", DEFAULT_TIMEOUT_S))
     try:
         out = _output_dir(out_dir)
         if dist.is_initialized() and dist.get_rank() > 0:       # the other processes write nothing
@@ -116,9 +128,15 @@ def train(cfg: DictConfig, out_dir: str | os.PathLike | None = None, *,
         out.mkdir(parents=True, exist_ok=True)
         with RunLock(out), Signals() as signals:
             return _train(cfg, out, signals, on_start)
+    except ProcessGroupLost:
+        if "TORCHELASTIC_RUN_ID" in os.environ and threading.current_thread() is threading.main_thread():
+            # torchrun sends SIGTERM to the remaining processes once one has failed: arriving while this one exits,
+            # it would turn the exit code 4 into a death by SIGTERM (the process ends now in any case)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise
     finally:
         if owns_group:
-            dist.destroy_process_group()
+            leave_process_group()
 
 
 def _output_dir(out_dir) -> Path:
@@ -166,13 +184,16 @@ def _train(cfg: DictConfig, out: Path, signals: Signals, on_start: Callable[[Pat
         if state is not None and writer:
             log.info("resumed from %s at iteration %d", run.ckpt_path, run.iteration)
         run.begin_segment(changes)
-        logger = build_logger(cfg, out) if writer else None
+        logger = build_logger(cfg, out, resume_step=None if state is None else run.iteration) if writer else None
         pool = p.tasks.train_tasks          # a finite pool of training tasks (per-task logs), or None
         per_task = pool is not None and len(pool) <= MAX_PER_TASK_LOGS
         if state is None and writer:
             log_hparams(logger, cfg)
             log_evaluation(logger, evaluator, run.evaluate())
             run.save()
+        # the other processes wait for rank 0's logger and t = 0 evaluation outside any collective (however long)
+        shard.post_writer("ready")
+        shard.wait_for_writer("ready", signals.check)
         if shard.distributed and writer:
             log.info("%d processes: each runs %s of the %d tasks of a meta-batch", shard.world_size,
                      "about " + str(shard.size) if shard.total % shard.world_size else shard.size, shard.total)
@@ -238,26 +259,37 @@ def _train(cfg: DictConfig, out: Path, signals: Signals, on_start: Callable[[Pat
                             logger.log_scalar(f"train/task_{j}/pre_adaptation_return", r0, step=t)
                             logger.log_scalar(f"train/task_{j}/adapted_return", r1, step=t)
             in_step = False         # evaluate and checkpoint
-            if writer and (t % cfg.eval_interval == 0 or t == cfg.iterations):
-                signals.check()             # an evaluation can be long: a signal that came meanwhile stops first
-                entry = run.evaluate()
-                log_evaluation(logger, evaluator, entry)
-                bar.set_postfix({evaluator.headline: f"{entry['mean'][evaluator.headline]:.3f}"})
+            if t % cfg.eval_interval == 0 or t == cfg.iterations:
+                if writer:
+                    signals.check()         # an evaluation can be long: a signal that came meanwhile stops first
+                    entry = run.evaluate()
+                    log_evaluation(logger, evaluator, entry)
+                    bar.set_postfix({evaluator.headline: f"{entry['mean'][evaluator.headline]:.3f}"})
+                    shard.post_writer(f"evaluated/{t}")
+                else:
+                    shard.wait_for_writer(f"evaluated/{t}", signals.check)
             if t % cfg.checkpoint_interval == 0 or t == cfg.iterations:
                 run.save()
             bar.update(1)
     except BaseException as err:
-        run.stop(err, snapshot, signals, in_step)      # raises what says what was saved, for the errors it knows
+        try:
+            run.stop(err, snapshot, signals, in_step)  # raises what says what was saved, for the errors it knows
+        except BaseException as final:
+            record_stop(final)                          # for the other processes of a job (PeerWatch)
+            raise
+        record_stop(err)
         raise
     finally:
         if bar is not None:
             bar.close()
         close_logger(logger)
         p.close()
-    summary = shard.broadcast(run.finish() if writer else None)     # the other processes get rank 0's summary
+    summary = run.finish() if writer else None
+    shard.post_writer("finished")           # the figures and the summary: as long as they take
+    shard.wait_for_writer("finished")
     if signals.received and writer:
         # every iteration was done: the final checkpoint, figures and summary are written in full and the run
         # ends as complete (exit 0) rather than as interrupted
         log.warning("signal %d received while the run wrote its final outputs: all %d iterations were done, so it "
                     "finished writing them; the run is complete", signals.signum, run.iteration)
-    return summary
+    return shard.broadcast(summary)         # the other processes get rank 0's summary
