@@ -129,9 +129,22 @@ def _check_launcher(args: list[str]) -> None:
         key, _, option = arg.lstrip("+").partition("=")
         if key == "hydra/launcher" and option in LAUNCHER_PLUGINS:
             module, package = LAUNCHER_PLUGINS[option]
-            if importlib.util.find_spec(module) is None:
+            try:
+                found = importlib.util.find_spec(module) is not None
+            except ModuleNotFoundError:     # no hydra_plugins package at all (a wheel installed without extras)
+                found = False
+            if not found:
                 raise SystemExit(f"hydra/launcher={option} needs the Hydra plugin {package}, which is not installed: "
                                  f'pip install "memrl-trl[launchers]" (or pip install {package}).')
+
+
+def _put_cwd_on_path() -> None:
+    """Put the current directory first on ``sys.path``, as ``python -m memrl_trl`` has it, so that a ``_target_``
+    in the user's own module beside them (``env._target_=my_env.make``) imports under the ``memrl-train`` console
+    script too (whose ``sys.path`` starts with the script's folder, ``.venv/bin``, instead)."""
+    cwd = os.getcwd()
+    if not any(os.path.abspath(p or os.curdir) == cwd for p in sys.path):
+        sys.path.insert(0, cwd)
 
 
 def _process_args(args: list[str]) -> list[str]:
@@ -164,6 +177,7 @@ def main(argv: list[str] | None = None) -> None:
                          "configs. Reinstall it (pip install memrl-trl, or pip install -e . in a checkout).")
     args = list(sys.argv[1:] if argv is None else argv)
     _check_launcher(args)
+    _put_cwd_on_path()
     args = _process_args(args)
     saved = sys.argv
     sys.argv = [saved[0] if saved else "memrl-train", *args]      # Hydra reads its command line from sys.argv

@@ -180,3 +180,20 @@ def test_a_job_of_two_submitit_tasks_trains_as_two_processes_and_ends_with_one_p
     assert json.loads((run / "config_history.json").read_text())[-1]["processes"] == 2
     train(compose_cfg(args), tmp_path / "one")
     assert_same_run(tmp_path / "one", run)
+
+
+def test_no_hydra_plugins_package_at_all_still_names_the_extra(monkeypatch):
+    """A wheel installed without extras has no ``hydra_plugins`` package: ``find_spec`` of a submodule then raises
+    ModuleNotFoundError for the parent, which must become the message naming the extra, not a traceback."""
+    from memrl_trl import cli
+
+    def find_spec(name, *args, **kwargs):
+        raise ModuleNotFoundError(f"No module named {name.partition('.')[0]!r}", name=name.partition(".")[0])
+
+    monkeypatch.setattr(importlib.util, "find_spec", find_spec)
+    for launcher, plugin in (("local_parallel", "hydra-joblib-launcher"), ("slurm", "hydra-submitit-launcher")):
+        with pytest.raises(SystemExit) as err:
+            cli._check_launcher(["-m", f"hydra/launcher={launcher}", "algo.lam=0.5,1"])
+        assert f"hydra/launcher={launcher} needs the Hydra plugin {plugin}" in str(err.value.code)
+        assert 'pip install "memrl-trl[launchers]"' in str(err.value.code)
+    cli._check_launcher(["algo.lam=1"])          # no launcher chosen: nothing is looked up, nothing refused
