@@ -195,3 +195,18 @@ def test_main_refuses_a_package_without_configs(tmp_path, monkeypatch):
     monkeypatch.setattr(cli, "CONFIG_DIR", tmp_path)
     with pytest.raises(SystemExit, match=f"no config.yaml in {re.escape(str(tmp_path))}.*Reinstall"):
         cli.main(["iterations=1"])
+
+
+def test_the_dev_extra_holds_the_notebook_tools_and_nbconvert_exports_a_notebook():
+    """``pip install -e ".[dev]"`` brings what runs and converts the notebooks (nbconvert turns one into a script)."""
+    import importlib
+    import tomllib
+
+    dev = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]["dev"]
+    names = {re.split(r"[<>=!~\[ ]", req, maxsplit=1)[0].lower() for req in dev}
+    assert {"nbclient", "nbformat", "nbconvert", "ipykernel"} <= names, sorted(names)
+    nbconvert = importlib.import_module("nbconvert")
+    notebook = sorted((ROOT / "notebooks").glob("*.ipynb"))[0]
+    script, _ = nbconvert.PythonExporter().from_filename(str(notebook))
+    compile(script, notebook.name, "exec")          # the exported cells are Python
+    assert "import" in script
