@@ -18,7 +18,8 @@ Overrides:
 
   ``eval.max_steps`` (default 2K), ``eval.repeats`` (3), ``eval.goals`` (which task set, whatever the family's
   task fields; the name is kept from the grid: ``eval``: the task sampler's evaluation tasks, e.g. the held-out
-  goals of ``tasks=uniform``; or ``train``: its finite training pool),
+  goals of ``tasks=uniform``, less any task the run itself trained on (logged; counted in the JSON's
+  ``dropped_training_tasks``); or ``train``: its finite training pool),
   ``eval.evaluator`` (``exact`` or ``sampled``; default: the run's), ``eval.episodes`` (sampled: fresh episodes
   per task and point; default: the env's D), ``eval.init`` (``run``: the checkpoint's w;
   ``random``: a fresh initialisation of the same policy, one per repeat; or another run directory, whose w is
@@ -155,6 +156,49 @@ def _apply_overrides(cfg: DictConfig, overrides: list[str]) -> DictConfig:
     return cfg
 
 
+def _members(tasks: TensorDictBase, pool: TensorDictBase) -> torch.Tensor:
+    """``[N]`` bool: task i of ``tasks`` equals some task of ``pool`` in every field (False when the fields differ)."""
+    keys = set(tasks.keys(True, True))
+    if keys != set(pool.keys(True, True)):
+        return torch.zeros(len(tasks), dtype=torch.bool)
+    same = torch.ones(len(tasks), len(pool), dtype=torch.bool)
+    for key in keys:
+        a, b = tasks[key].reshape(len(tasks), -1), pool[key].reshape(len(pool), -1).to(tasks[key].dtype)
+        same &= (a[:, None, :] == b[None, :, :]).all(-1)
+    return same.any(-1)
+
+
+def _exclude_run_training_tasks(task_sampler, run_config) -> tuple[TensorDictBase, int]:
+    """The evaluation tasks of ``task_sampler`` (``eval.goals=eval``), without the tasks the run trained on.
+
+    A held-out set (one that is not the sampler's own training pool, e.g. ``tasks=uniform``'s held-out cells) may
+    still hold a task of the run's own training pool when the run trained on another task sampler (the paper's
+    goals include (-4, 3), a held-out cell of ``tasks=uniform``): such a task is not held out for this run, so it
+    is dropped, and how many were is logged and returned. Evaluating on the training tasks themselves (the paper's
+    sampler, whose evaluation tasks are its training tasks) drops nothing; nor does a run whose sampler drew fresh
+    tasks every meta-batch (no finite pool to compare with).
+    """
+    from hydra.utils import instantiate
+
+    tasks = task_sampler.eval_tasks()
+    own = task_sampler.train_tasks
+    if own is not None and bool(_members(tasks, own).all()):
+        return tasks, 0                                   # evaluation on the training tasks, not held out
+    trained = instantiate(OmegaConf.create(run_config).tasks).train_tasks
+    if trained is None:
+        return tasks, 0
+    seen = _members(tasks, trained)
+    dropped = int(seen.sum())
+    if dropped == len(tasks):
+        raise ValueError(f"every one of the {len(tasks)} held-out evaluation tasks is a task this run trained on; "
+                         "choose other tasks (e.g. raise tasks.num_eval_tasks, or another tasks.split_seed), or "
+                         "evaluate on the training tasks with eval.goals=train.")
+    if dropped:
+        log.info("held-out evaluation: dropped %d of the %d evaluation tasks that this run trained on (%s); "
+                 "%d remain", dropped, len(tasks), flat_task_fields(tasks[seen]), len(tasks) - dropped)
+    return tasks[~seen], dropped
+
+
 def load_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> tuple[DictConfig, dict]:
     """The run's config (with ``overrides`` applied) and its checkpoint state."""
     ckpt = Path(run_dir) / "checkpoints" / "last.pt"
@@ -225,8 +269,9 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
     max_steps = 2 * K if opts["max_steps"] is None else opts["max_steps"]
     if max_steps < 1:
         raise ValueError(f"eval.max_steps must be >= 1; got {max_steps}.")
+    dropped = 0
     if opts["goals"] == "eval":
-        tasks = task_sampler.eval_tasks()
+        tasks, dropped = _exclude_run_training_tasks(task_sampler, state["config"])
     elif task_sampler.train_tasks is None:
         raise ValueError("eval.goals=train needs a finite pool of training tasks; this run's task sampler draws "
                          "fresh tasks every meta-batch (set tasks.num_train_tasks, or use eval.goals=eval).")
@@ -275,6 +320,7 @@ def evaluate_run(run_dir: str | os.PathLike, overrides: list[str] = ()) -> dict:
         "repeats": opts["repeats"],
         "seed": seed,
         "overrides": list(overrides),
+        "dropped_training_tasks": dropped,
     }
     if evaluator.name == "exact":
         result["optimal_return"] = evaluator.tabular.optimal_return(tasks).tolist()

@@ -61,15 +61,40 @@ def test_held_out_goals_random_init_and_solver_overrides(exact_run, tmp_path):
     run, _ = exact_run
     res = evaluate_run(run, ["tasks=uniform", "tasks.num_eval_tasks=4", "inner.beta=0.05", "eval.init=random",
                              "eval.max_steps=2", "eval.repeats=2", f"eval.out={tmp_path}", "eval.name=ho"])
-    assert len(res["goals"]) == 4 and res["init"] == "random"
-    # the goals are the uniform sampler's held-out cells, none of them a training goal
+    assert res["init"] == "random"
+    # the goals are the uniform sampler's first 4 held-out cells, less those the run trained on (the paper's goals)
     from memrl_trl.envs import UniformTaskSampler
-    sampler = UniformTaskSampler(size=5, held_out_fraction=0.2, split_seed=0)
-    held = {tuple(g) for g in sampler.held_out_goals.int().tolist()}
-    assert {tuple(g) for g in res["goals"]} <= held
+    sampler = UniformTaskSampler(size=5, held_out_fraction=0.2, split_seed=0, num_eval_tasks=4)
+    first = [tuple(g) for g in sampler.eval_tasks()["goal"].int().tolist()]
+    trained = {tuple(g) for g in compose_cfg(TINY).tasks.goal}
+    assert trained & set(first), "the check needs a held-out cell that is also a paper goal"
+    assert [tuple(g) for g in res["goals"]] == [g for g in first if g not in trained]
+    assert res["dropped_training_tasks"] == len(trained & set(first))
     # two random initialisations differ, so the repeats disagree at k = 0
     assert res["normalized_return_std_over_repeats"][0] > 0
     assert (tmp_path / "ho.json").exists()
+
+
+def test_evaluating_on_the_training_tasks_drops_none_and_an_all_trained_held_out_set_is_refused(exact_run, tmp_path,
+                                                                                                 caplog):
+    run, _ = exact_run
+    res = evaluate_run(run, ["eval.max_steps=1", "eval.repeats=1", f"eval.out={tmp_path}"])
+    assert res["dropped_training_tasks"] == 0 and len(res["goals"]) == 3      # the paper's goals, its own pool
+    with caplog.at_level("INFO", logger="memrl_trl.evaluate"):
+        res = evaluate_run(run, ["tasks=uniform", "tasks.num_eval_tasks=4", "eval.max_steps=1", "eval.repeats=1",
+                                 f"eval.out={tmp_path}"])
+    assert res["dropped_training_tasks"] >= 1
+    assert any("dropped 1 of the 4 evaluation tasks that this run trained on" in r.getMessage()
+               for r in caplog.records)
+    # a held-out list made only of the run's training goals leaves nothing to evaluate
+    from omegaconf import OmegaConf
+
+    from memrl_trl.envs import FixedTaskSampler
+    from memrl_trl.evaluate import _exclude_run_training_tasks
+    only_trained = FixedTaskSampler(goal=[[0, 0]], held_out={"goal": [[-4, 3]]})
+    run_config = OmegaConf.to_container(compose_cfg(TINY))
+    with pytest.raises(ValueError, match="every one of the 1 held-out evaluation tasks is a task this run trained"):
+        _exclude_run_training_tasks(only_trained, run_config)
 
 
 @pytest.mark.slow
