@@ -122,6 +122,9 @@ def parse_overrides(overrides: list[str]) -> tuple[list[str], dict]:
 def _apply_overrides(cfg: DictConfig, overrides: list[str]) -> DictConfig:
     """Dot-path overrides, and ``group=name`` overrides that swap in ``conf/<group>/<name>.yaml``.
 
+    A group option is composed by Hydra with its own defaults list (:func:`_compose_option`), so ``inner=tuned``
+    (``defaults: [adam]``) comes with Adam's ``_target_`` and optimizer, as on ``train.py``'s command line.
+
     Values are parsed with Hydra's own override grammar, so ``algo.meta_optimizer={_target_:torch.optim.Adam}``
     and ``tasks.num_eval_tasks=null`` mean what they mean on ``train.py``'s command line. As there, a key that
     the run's config does not have is refused (a typo would otherwise change nothing) unless it is written
@@ -150,10 +153,38 @@ def _apply_overrides(cfg: DictConfig, overrides: list[str]) -> DictConfig:
             if not group_file.exists():
                 options = sorted(p.stem for p in group_dir.glob("*.yaml"))
                 raise ValueError(f"{key}={value}: no conf/{key}/{value}.yaml; options: {', '.join(options)}.")
-            cfg[key] = OmegaConf.load(group_file)
+            cfg[key] = _compose_option(key, str(value))
         else:
             OmegaConf.update(cfg, key, value, force_add=True, merge=False)
     return cfg
+
+
+def _compose_option(group: str, name: str) -> DictConfig:
+    """The node ``conf/<group>/<name>.yaml`` gives the run config, composed by Hydra with that option's own
+    ``defaults:`` (``inner/tuned`` on ``inner/adam``, ``algo/memrl_plain_step`` on ``algo/memrl_tuned`` on
+    ``algo/memrl``); interpolations (``${env.size}``) stay for the run config to resolve."""
+    import warnings
+
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    instance = GlobalHydra.instance()
+    outer = instance.hydra if instance.is_initialized() else None      # e.g. called inside a Hydra app
+    instance.clear()
+    try:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"), warnings.catch_warnings():
+            # an option's defaults list without _self_ means "its own values last", which is what is wanted here
+            warnings.filterwarnings("ignore", message=".*Defaults list is missing `_self_`")
+            composed = compose(config_name=f"{group}/{name}")
+    finally:
+        if outer is not None:
+            instance.initialize(outer)
+    node = composed.get(group)
+    if not isinstance(node, DictConfig):
+        raise ValueError(f"{group}={name}: conf/{group}/{name}.yaml sets keys across the whole config (a preset), "
+                         "which applies to training; evaluate the run that was trained with it, or pass the keys "
+                         "you want as dot paths.")
+    return node
 
 
 def _members(tasks: TensorDictBase, pool: TensorDictBase) -> torch.Tensor:

@@ -122,3 +122,34 @@ def test_bad_inputs_say_how_to_fix_them(exact_run, tmp_path):
         evaluate_run(run, ["tasks=nope"])
     with pytest.raises(ValueError, match="do not fit this run's policy"):
         evaluate_run(run, ["policy.hidden=5", "eval.max_steps=1", "eval.repeats=1", f"eval.out={tmp_path}"])
+
+
+@pytest.mark.parametrize("option", ["inner/peers", "inner/tuned", "algo/memrl_tuned", "algo/memrl_plain_step",
+                                    "policy/mlp_wide"])
+def test_a_group_override_comes_with_its_options_own_defaults(option):
+    """``inner=tuned`` (``defaults: [adam]``) is Hydra's composition of that option, ``_target_`` included: the node
+    train.py would run with it (experiment=none: the option alone, with no preset's values on top)."""
+    from hydra.utils import get_class, get_method
+    from omegaconf import OmegaConf
+
+    from memrl_trl.cli import compose_config
+    from memrl_trl.evaluate import _apply_overrides
+
+    group, name = option.split("/")
+    run_cfg = compose_cfg(TINY)
+    cfg = _apply_overrides(run_cfg, [f"{group}={name}"])
+    node = cfg[group]
+    assert "_target_" in node, OmegaConf.to_yaml(node)
+    (get_method if group == "policy" else get_class)(node._target_)           # it names something importable
+    want = compose_config(f"{group}={name}", "experiment=none")[group]
+    assert OmegaConf.to_container(node) == OmegaConf.to_container(want)
+    # a value override after the swap still applies to the swapped-in node
+    key = {"inner": "steps", "algo": "meta_batch_size", "policy": "hidden"}[group]
+    assert _apply_overrides(cfg, [f"{group}.{key}=3"])[group][key] == 3
+
+
+def test_a_group_option_that_sets_global_keys_is_refused():
+    from memrl_trl.evaluate import _apply_overrides
+
+    with pytest.raises(ValueError, match="regime=peers: conf/regime/peers.yaml sets keys across the whole config"):
+        _apply_overrides(compose_cfg(TINY), ["regime=peers"])
