@@ -45,8 +45,10 @@ progress: true             # tqdm progress bar on stderr
 exact: false               # true: inner and outer gradients from the exact DP objective J_i (tabular families)
                            # instead of sampled trajectories, to compare algorithms free of sampling noise
 device: cpu                # cpu or cuda[:i]: env, policy, batches and inner updates all live there
-sampler_backend: collector # collector (TorchRL Collector) or direct: the same batches from the same seeds,
-                           # without the per-step TensorDict machinery (benchmarks/results/throughput.md)
+sampler_backend: auto      # collector (TorchRL Collector) or direct: the same batches from the same seeds,
+                           # without the per-step TensorDict machinery (benchmarks/results/throughput.md); auto:
+                           # direct where the env steps directly and the policy is the library's own, else the
+                           # Collector (a transformed env, a user's actor, a simulator), logged at the start
 num_threads: 1             # torch.set_num_threads: the paper-size nets gain nothing from a second thread,
                            # which stalls whenever the other core is busy (benchmarks/results/throughput.md);
                            # null keeps torch's default

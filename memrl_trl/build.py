@@ -23,7 +23,7 @@ from hydra.utils import get_class, get_method, instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 from tensordict import TensorDict, TensorDictBase
 
-from memrl_trl.adaptation.sampling import TrajectorySampler
+from memrl_trl.adaptation.sampling import TrajectorySampler, choose_backend
 from memrl_trl.distributed import TaskShard
 from memrl_trl.envs.family import SupportsExactModel, env_facts
 from memrl_trl.streams import TaskStreams
@@ -221,6 +221,9 @@ def assemble(cfg: DictConfig, shard: TaskShard) -> RunComponents:
                                   shard=shard)
     hints = NonFiniteHints.of(cfg)
     backend = cfg.get("sampler_backend", "collector")
+    if backend == "auto":
+        backend, why = choose_backend(train_env, policy)
+        log.info("sampler_backend=auto: %s (%s)", backend, why)
     streams = TaskStreams(cfg.seed, shard.slots)
     train_sampler = trajectories = _FiniteSampler(train_env, policy, backend=backend, streams=streams)
     eval_sampler = _FiniteSampler(eval_env, policy, backend=backend)

@@ -15,6 +15,8 @@ slot i's stream, in both backends, so a task's trajectories are the same whichev
 
 from __future__ import annotations
 
+import logging
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModule
@@ -26,9 +28,12 @@ from memrl_trl.adaptation.source import SampledSource
 from memrl_trl.envs.family import SupportsDirectStepping
 from memrl_trl.modules.distributions import InverseCDFCategorical, StreamNormal, normal_sample
 
-__all__ = ["BACKENDS", "TrajectorySampler"]
+__all__ = ["BACKENDS", "TrajectorySampler", "choose_backend"]
 
-BACKENDS = ("collector", "direct")
+#: the sampler backends; ``"auto"`` resolves to one of the first two (:func:`choose_backend`)
+BACKENDS = ("collector", "direct", "auto")
+
+log = logging.getLogger(__name__)
 
 
 def _direct_parts(env, policy) -> tuple[torch.nn.Module, str, list, dict, type, dict]:
@@ -57,6 +62,37 @@ def _direct_parts(env, policy) -> tuple[torch.nn.Module, str, list, dict, type, 
             dict(prob.distribution_kwargs))
 
 
+def choose_backend(env, policy) -> tuple[str, str]:
+    """What ``sampler_backend=auto`` runs for ``env`` and ``policy``: ``("direct" or "collector", why)``.
+
+    ``"direct"`` where it gives the Collector's batches without its per-step cost: an env with the direct-stepping
+    hooks (:class:`~memrl_trl.envs.family.SupportsDirectStepping`) and no TorchRL transforms (a ``TransformedEnv``
+    changes what ``transition`` would return), and one of the library's own policies (a network of
+    :mod:`memrl_trl.modules` that applies task-stacked parameters itself, in a ``[TensorDictModule,
+    ProbabilisticModule]`` actor the direct loop can run). Anything else goes to TorchRL's ``Collector``, which runs
+    every env and policy. One rule per line, so a new kind of env or policy adds one ``if``.
+    """
+    from torchrl.envs import TransformedEnv
+
+    if isinstance(env, TransformedEnv):
+        return "collector", f"the env has TorchRL transforms ({type(env.transform).__name__})"
+    if not isinstance(env, SupportsDirectStepping):
+        return "collector", f"{type(env).__name__} has no direct-stepping hooks (transition, advance_reset_rng)"
+    try:
+        net = _direct_parts(env, policy)[0]
+    except TypeError:
+        return "collector", f"the policy ({type(policy).__name__}) is not one the direct loop runs"
+    if not (getattr(net, "task_batched", False) and type(net).__module__.startswith("memrl_trl.modules")) \
+            or type(net).__name__ == "TaskVmap":
+        return "collector", f"the policy's network ({type(_unwrap(net)).__name__}) is not one of the library's own"
+    return "direct", f"{type(env).__name__} steps directly and the policy is the library's {type(net).__name__}"
+
+
+def _unwrap(net: torch.nn.Module) -> torch.nn.Module:
+    """The user's module inside a :class:`~memrl_trl.modules.TaskVmap` (for messages)."""
+    return getattr(net, "module", net) if type(net).__name__ == "TaskVmap" else net
+
+
 class TrajectorySampler(SampledSource):
     """Collects one episode per sub-env of a ``[B, D]`` env, with per-task parameters θ ``[B]``.
 
@@ -75,7 +111,7 @@ class TrajectorySampler(SampledSource):
             ``set_task``; ``backend="direct"`` also needs its ``transition`` and ``advance_reset_rng``.
         policy: the TorchRL policy whose parameters ``theta`` replaces.
         backend: ``"collector"`` or ``"direct"`` (see the module docstring): the same batches, the second
-            without the per-step TensorDict machinery.
+            without the per-step TensorDict machinery; ``"auto"``: direct where :func:`choose_backend` allows it.
         streams: per-task random streams with one slot per task of ``env`` (:mod:`memrl_trl.streams`), active
             around every batch; their owner calls ``streams.begin(...)`` to key them. ``None``: torch's generators.
     """
@@ -86,6 +122,9 @@ class TrajectorySampler(SampledSource):
         if streams is not None and streams.num_slots != env.batch_size[0]:
             raise ValueError(f"the sampler's task streams have {streams.num_slots} slots but its env runs "
                              f"{env.batch_size[0]} tasks; give one stream slot per task.")
+        if backend == "auto":
+            backend, why = choose_backend(env, policy)
+            log.debug("sampler_backend=auto: %s (%s)", backend, why)
         self.env, self.policy, self.backend, self.streams = env, policy, backend, streams
         self.collector = None
         if backend == "direct":
