@@ -14,6 +14,7 @@ import copy
 import inspect
 import logging
 from collections.abc import Callable
+from contextvars import ContextVar
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -107,11 +108,56 @@ class _FiniteSampler(TrajectorySampler):
         return batch
 
 
+#: the env facts of the policy being built (``${env_spec:...}`` inside :func:`build_policy`)
+_BUILDING: ContextVar[dict | None] = ContextVar("memrl_env_spec", default=None)
+#: env facts by the env node that gave them, for ``${env_spec:...}`` resolved outside a build (a resolved copy of
+#: the run config: the trainer's record, ``--cfg job --resolve``)
+_FACTS_OF_CONFIG: dict[str, dict] = {}
+#: the facts ``${env_spec:KEY}`` offers (the specs themselves are not config values)
+ENV_SPEC_KEYS = ("obs_dim", "obs_scale", "num_actions", "action_dim", "action_low", "action_high")
+
+
+def _env_spec(key: str, times: int | None = None, *, _root_: DictConfig):
+    """The OmegaConf resolver ``${env_spec:KEY}`` (``${env_spec:KEY,N}``: N times it): a size of the run's env for
+    any node of the policy config, however deep (``in_features: ${env_spec:obs_dim}``, ``out_features:
+    ${env_spec:action_dim,2}`` for NormalParamExtractor's loc and scale). Inside :func:`build_policy` it reads the
+    env being built for; elsewhere it builds the run's env once (one task) and reads its specs."""
+    facts = _BUILDING.get()
+    if facts is None:
+        env_node = _root_.get("env")
+        if env_node is None:
+            raise ValueError(f"${{env_spec:{key}}} reads the run's env, but this config has no env node.")
+        cache_key = OmegaConf.to_yaml(env_node, resolve=True)
+        if cache_key not in _FACTS_OF_CONFIG:
+            _FACTS_OF_CONFIG[cache_key] = env_facts(_instantiate(env_node)(num_tasks=1, seed=0))
+        facts = _FACTS_OF_CONFIG[cache_key]
+    if key not in ENV_SPEC_KEYS:
+        raise ValueError(f"${{env_spec:{key}}}: no such env fact; known: {', '.join(ENV_SPEC_KEYS)}.")
+    if key not in facts:
+        kind = "discrete (num_actions)" if "num_actions" in facts else "continuous (action_dim)"
+        raise ValueError(f"${{env_spec:{key}}}: this env's actions are {kind}; it has "
+                         f"{', '.join(k for k in ENV_SPEC_KEYS if k in facts)}.")
+    value = facts[key]
+    if times is None:
+        return value
+    if not isinstance(value, int) or isinstance(times, bool) or not isinstance(times, int):
+        raise ValueError(f"${{env_spec:{key},{times}}}: only an integer size can be multiplied, by an integer.")
+    return value * times
+
+
+OmegaConf.register_new_resolver("env_spec", _env_spec, replace=True)
+
+
 def build_policy(cfg: DictConfig, env, seed: int):
-    """The policy of ``cfg.policy`` for ``env``: its ``???`` keys filled from the env's specs (``obs_dim``,
-    ``obs_scale``, ``num_actions`` or ``action_dim``/``action_low``/``action_high``, see
-    :func:`~memrl_trl.envs.family.env_facts`), its initial weights drawn from ``seed`` without disturbing the
-    global generator, on the env's device."""
+    """The policy of ``cfg.policy`` for ``env``: its ``???`` keys and its ``${env_spec:KEY}`` values (at any
+    depth) filled from the env's specs (``obs_dim``, ``obs_scale``, ``num_actions`` or
+    ``action_dim``/``action_low``/``action_high``, see :func:`~memrl_trl.envs.family.env_facts`), instantiated
+    with ``_convert_: all`` (plain lists, not ListConfig) unless the node says otherwise, checked and adapted to
+    task-stacked parameters (:func:`~memrl_trl.modules.torchrl_actor.adapt_actor`: any TorchRL
+    ``ProbabilisticActor``; anything else is refused with a ConfigError), its initial weights drawn from
+    ``seed`` without disturbing the global generator, on the env's device."""
+    from memrl_trl.modules.torchrl_actor import adapt_actor
+
     node = cfg.policy
     facts = env_facts(env)
     fill = {}
@@ -135,10 +181,23 @@ def build_policy(cfg: DictConfig, env, seed: int):
     for key, value in (("seed", int(seed)), ("device", device)):
         if key in accepted and key not in node:
             fill[key] = value
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(int(seed))
-        policy = _instantiate(node, **fill)
-    return policy.to(device)
+    if "_convert_" not in node:
+        fill["_convert_"] = "all"
+    token = _BUILDING.set(facts)
+    try:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(seed))
+            policy = _instantiate(node, **fill)
+    except TypeError as err:       # e.g. a constructor given arguments it does not take: refused input
+        raise ConfigError(f"policy: {node.get('_target_')} could not be built from policy's keys ({err}).") from None
+    finally:
+        _BUILDING.reset(token)
+    if isinstance(policy, torch.nn.Module):
+        policy = policy.to(device)
+    try:
+        return adapt_actor(policy, env)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(str(err)) from None
 
 
 @dataclass(frozen=True)

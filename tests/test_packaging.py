@@ -200,6 +200,7 @@ def test_main_refuses_a_package_without_configs(tmp_path, monkeypatch):
 def test_the_dev_extra_holds_the_notebook_tools_and_nbconvert_exports_a_notebook():
     """``pip install -e ".[dev]"`` brings what runs and converts the notebooks (nbconvert turns one into a script)."""
     import importlib
+
     import tomllib
 
     dev = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]["dev"]
