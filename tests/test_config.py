@@ -33,6 +33,8 @@ FAMILY = {
     ("env", "metaworld_ml1"): ["tasks=metaworld_ml1", *SMALL_SAMPLED, "tasks.num_eval_tasks=1"],
     ("tasks", "metaworld_ml1"): ["env=metaworld_ml1", *SMALL_SAMPLED, "tasks.num_eval_tasks=1"],
     ("experiment", "ml1_reach"): ["algo.meta_batch_size=1", "env.num_trajectories=1", "tasks.num_eval_tasks=1"],
+    # TorchRL's docs actor is continuous (the preset's policy.init belongs to its Gaussian MLP)
+    ("policy", "torchrl_actor"): ["experiment=point_nav", "~policy.init"],
 }
 
 
