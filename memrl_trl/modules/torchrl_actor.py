@@ -149,7 +149,9 @@ def _probe(actor, prob, env, action_spec) -> None:
     td = env.observation_spec.zero()
     batch = td.batch_size
     want = action_spec.shape
-    with torch.random.fork_rng(devices=[]), torch.no_grad():
+    # the probe's draws must not move the run's generators: the CPU's and, on a GPU, that device's
+    devices = [td.device] if td.device is not None and td.device.type == "cuda" else []
+    with torch.random.fork_rng(devices=devices), torch.no_grad():
         try:
             dist = actor.get_dist(td)
             action = dist.sample()

@@ -138,3 +138,13 @@ def test_the_librarys_own_actors_pass_unchanged():
         before = {k: type(m) for k, m in actor.named_modules()}
         assert adapt_actor(actor, env) is actor
         assert {k: type(m) for k, m in actor.named_modules()} == before
+
+
+def test_the_probe_does_not_move_the_global_generator():
+    """Adapting samples once on the env's observations; the run's random stream must not see that draw."""
+    actor, env = _docs_actor(distribution_kwargs={"low": -0.1, "high": 0.1}), _point()
+    torch.manual_seed(0)
+    want = torch.rand(3)
+    torch.manual_seed(0)
+    adapt_actor(actor, env)
+    assert torch.equal(torch.rand(3), want)
