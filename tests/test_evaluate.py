@@ -61,15 +61,40 @@ def test_held_out_goals_random_init_and_solver_overrides(exact_run, tmp_path):
     run, _ = exact_run
     res = evaluate_run(run, ["tasks=uniform", "tasks.num_eval_tasks=4", "inner.beta=0.05", "eval.init=random",
                              "eval.max_steps=2", "eval.repeats=2", f"eval.out={tmp_path}", "eval.name=ho"])
-    assert len(res["goals"]) == 4 and res["init"] == "random"
-    # the goals are the uniform sampler's held-out cells, none of them a training goal
+    assert res["init"] == "random"
+    # the goals are the uniform sampler's first 4 held-out cells, less those the run trained on (the paper's goals)
     from memrl_trl.envs import UniformTaskSampler
-    sampler = UniformTaskSampler(size=5, held_out_fraction=0.2, split_seed=0)
-    held = {tuple(g) for g in sampler.held_out_goals.int().tolist()}
-    assert {tuple(g) for g in res["goals"]} <= held
+    sampler = UniformTaskSampler(size=5, held_out_fraction=0.2, split_seed=0, num_eval_tasks=4)
+    first = [tuple(g) for g in sampler.eval_tasks()["goal"].int().tolist()]
+    trained = {tuple(g) for g in compose_cfg(TINY).tasks.goal}
+    assert trained & set(first), "the check needs a held-out cell that is also a paper goal"
+    assert [tuple(g) for g in res["goals"]] == [g for g in first if g not in trained]
+    assert res["dropped_training_tasks"] == len(trained & set(first))
     # two random initialisations differ, so the repeats disagree at k = 0
     assert res["normalized_return_std_over_repeats"][0] > 0
     assert (tmp_path / "ho.json").exists()
+
+
+def test_evaluating_on_the_training_tasks_drops_none_and_an_all_trained_held_out_set_is_refused(exact_run, tmp_path,
+                                                                                                 caplog):
+    run, _ = exact_run
+    res = evaluate_run(run, ["eval.max_steps=1", "eval.repeats=1", f"eval.out={tmp_path}"])
+    assert res["dropped_training_tasks"] == 0 and len(res["goals"]) == 3      # the paper's goals, its own pool
+    with caplog.at_level("INFO", logger="memrl_trl.evaluate"):
+        res = evaluate_run(run, ["tasks=uniform", "tasks.num_eval_tasks=4", "eval.max_steps=1", "eval.repeats=1",
+                                 f"eval.out={tmp_path}"])
+    assert res["dropped_training_tasks"] >= 1
+    assert any("dropped 1 of the 4 evaluation tasks that this run trained on" in r.getMessage()
+               for r in caplog.records)
+    # a held-out list made only of the run's training goals leaves nothing to evaluate
+    from omegaconf import OmegaConf
+
+    from memrl_trl.envs import FixedTaskSampler
+    from memrl_trl.evaluate import _exclude_run_training_tasks
+    only_trained = FixedTaskSampler(goal=[[0, 0]], held_out={"goal": [[-4, 3]]})
+    run_config = OmegaConf.to_container(compose_cfg(TINY))
+    with pytest.raises(ValueError, match="every one of the 1 held-out evaluation tasks is a task this run trained"):
+        _exclude_run_training_tasks(only_trained, run_config)
 
 
 @pytest.mark.slow
@@ -97,3 +122,34 @@ def test_bad_inputs_say_how_to_fix_them(exact_run, tmp_path):
         evaluate_run(run, ["tasks=nope"])
     with pytest.raises(ValueError, match="do not fit this run's policy"):
         evaluate_run(run, ["policy.hidden=5", "eval.max_steps=1", "eval.repeats=1", f"eval.out={tmp_path}"])
+
+
+@pytest.mark.parametrize("option", ["inner/peers", "inner/tuned", "algo/memrl_tuned", "algo/memrl_plain_step",
+                                    "policy/mlp_wide"])
+def test_a_group_override_comes_with_its_options_own_defaults(option):
+    """``inner=tuned`` (``defaults: [adam]``) is Hydra's composition of that option, ``_target_`` included: the node
+    train.py would run with it (experiment=none: the option alone, with no preset's values on top)."""
+    from hydra.utils import get_class, get_method
+    from omegaconf import OmegaConf
+
+    from memrl_trl.cli import compose_config
+    from memrl_trl.evaluate import _apply_overrides
+
+    group, name = option.split("/")
+    run_cfg = compose_cfg(TINY)
+    cfg = _apply_overrides(run_cfg, [f"{group}={name}"])
+    node = cfg[group]
+    assert "_target_" in node, OmegaConf.to_yaml(node)
+    (get_method if group == "policy" else get_class)(node._target_)           # it names something importable
+    want = compose_config(f"{group}={name}", "experiment=none")[group]
+    assert OmegaConf.to_container(node) == OmegaConf.to_container(want)
+    # a value override after the swap still applies to the swapped-in node
+    key = {"inner": "steps", "algo": "meta_batch_size", "policy": "hidden"}[group]
+    assert _apply_overrides(cfg, [f"{group}.{key}=3"])[group][key] == 3
+
+
+def test_a_group_option_that_sets_global_keys_is_refused():
+    from memrl_trl.evaluate import _apply_overrides
+
+    with pytest.raises(ValueError, match="regime=peers: conf/regime/peers.yaml sets keys across the whole config"):
+        _apply_overrides(compose_cfg(TINY), ["regime=peers"])
