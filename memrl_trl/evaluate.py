@@ -54,7 +54,7 @@ from tensordict import TensorDict, TensorDictBase
 from memrl_trl.adaptation.sampling import TrajectorySampler
 from memrl_trl.checkpoint import load_checkpoint
 from memrl_trl.cli import CONFIG_DIR as CONF_DIR  # the packaged configs in a wheel install
-from memrl_trl.cli import EXIT_REFUSED
+from memrl_trl.cli import EXIT_DIVERGED, EXIT_REFUSED
 from memrl_trl.envs.family import as_tasks, flat_task_fields
 from memrl_trl.evaluators import adaptation_iterates, curve_points
 from memrl_trl.rundir import write_json
@@ -434,12 +434,10 @@ if __name__ == "__main__":
     signal.signal(signal.SIGINT, _interrupted)
     try:
         main()
-    except UntrustedTarget as err:          # a shared run dir naming code nobody trusted: refused input
+    except (UntrustedTarget, ValueError, FileNotFoundError, NonFiniteError) as err:   # CheckpointError: ValueError
+        # refused input (a missing run, a bad override, a saved config naming untrusted code): one line, exit 2,
+        # as train.py refuses; a non-finite evaluation exits 3, as a run that diverged
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
         sys.stderr.write(f"error: {err}\n")
-        sys.exit(EXIT_REFUSED)
-    except (ValueError, FileNotFoundError, NonFiniteError) as err:     # CheckpointError is a ValueError
-        if os.environ.get("HYDRA_FULL_ERROR") == "1":
-            raise
-        sys.exit(f"error: {err}")
+        sys.exit(EXIT_DIVERGED if isinstance(err, NonFiniteError) else EXIT_REFUSED)

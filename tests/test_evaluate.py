@@ -110,6 +110,15 @@ def test_init_from_another_run_and_the_cli(exact_run, tmp_path):
         pytest.approx(b["normalized_return_mean"])
 
 
+def test_the_cli_refuses_bad_input_with_one_line_and_exit_2(exact_run, tmp_path):
+    run, _ = exact_run
+    for args in ([str(tmp_path / "no_run")], [str(run), "eval.goals=neither"]):
+        done = subprocess.run([sys.executable, "-m", "memrl_trl.evaluate", *args], cwd=ROOT, capture_output=True,
+                              text=True, timeout=300)
+        assert done.returncode == 2, done.stderr
+        assert "Traceback" not in done.stderr and done.stderr.strip().splitlines()[-1].startswith("error: ")
+
+
 def test_bad_inputs_say_how_to_fix_them(exact_run, tmp_path):
     run, _ = exact_run
     with pytest.raises(FileNotFoundError, match="checkpoints/last.pt"):
