@@ -154,7 +154,7 @@ def _env_spec(key: str, times: int | None = None, *, _root_: DictConfig):
             raise ValueError(f"${{env_spec:{key}}} reads the run's env, but this config has no env node.")
         cache_key = OmegaConf.to_yaml(env_node, resolve=True)
         if cache_key not in _FACTS_OF_CONFIG:
-            _FACTS_OF_CONFIG[cache_key] = env_facts(_instantiate(env_node)(num_tasks=1, seed=0))
+            _FACTS_OF_CONFIG[cache_key] = env_facts(env_factory(env_node)(num_tasks=1, seed=0))  # transforms too
         facts = _FACTS_OF_CONFIG[cache_key]
     if key not in ENV_SPEC_KEYS:
         raise ValueError(f"${{env_spec:{key}}}: no such env fact; known: {', '.join(ENV_SPEC_KEYS)}.")

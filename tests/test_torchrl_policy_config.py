@@ -49,6 +49,16 @@ def test_the_docs_actors_sizes_come_from_the_env_at_any_depth():
     assert grid["module"]["module"]["_args_"][-1]["out_features"] == 5         # the grid's num_actions
 
 
+def test_env_spec_outside_a_build_reads_the_transformed_env():
+    """A resolved copy of a run config (the trainer's record) builds the env as the run does, transforms included
+    (the transforms key is not a keyword of the family's constructor)."""
+    cfg = compose_cfg(["env=point_navigation", "policy=torchrl_actor",
+                       "+env.transforms=[{_target_: torchrl.envs.DoubleToFloat},"
+                       "{_target_: torchrl.envs.StepCounter}]"])
+    policy = OmegaConf.to_container(cfg.policy, resolve=True)
+    assert policy["module"]["module"]["_args_"][0]["in_features"] == 2
+
+
 def test_an_unknown_or_wrong_kind_of_env_spec_says_what_there_is():
     from omegaconf.errors import InterpolationResolutionError
 
