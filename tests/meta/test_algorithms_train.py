@@ -1,6 +1,7 @@
 """Every algorithm runs through `python train.py algo=X` and writes the run contract; exact=true too."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -64,3 +65,30 @@ def test_exact_oracle_runs_are_deterministic_given_the_seed(tmp_path, algo):
 def test_maml_with_an_inner_optimizer_fails_with_the_fix(tmp_path):
     with pytest.raises(ValueError, match="inner=sgd"):
         trainer.build(compose_cfg(["algo=maml", "inner=adam", *TINY]))
+
+
+EVERY_ALGO = [*ALGOS, "maml_trpo"]
+#: each preset at a size of seconds: one iteration, two tasks, two short trajectories, one inner step
+ONE_STEP = ["iterations=1", "transitions=null", "eval_interval=1", "progress=false", "logger=none",
+            "env.num_trajectories=2", "env.horizon=5", "policy.hidden=8", "inner.steps=1", "evaluator.repeats=1"]
+PRESETS = {"none": [], "paper": [], "tuned": [], "plain_step": [], "tuned_sweep": [],
+           "point_nav": ["tasks.num_eval_tasks=2", "algo.meta_batch_size=2"],
+           "cheetah_vel": ["tasks.num_eval_tasks=2", "algo.meta_batch_size=2"],
+           "cheetah_dir": ["algo.meta_batch_size=2"],
+           "ml1_reach": ["tasks.num_eval_tasks=1", "algo.meta_batch_size=1"]}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_every_algorithm_runs_under_every_preset(tmp_path, preset):
+    """The sweep `-m algo=memrl,maml_trpo,maml,fomaml,reptile,multitask` on each preset: every job runs (MAML and
+    MAML-TRPO get plain inner steps and no entropy bonus where a preset's inner solver is Adam, regime/tuned/)."""
+    if preset == "ml1_reach":
+        pytest.importorskip("metaworld")
+    if preset.startswith("cheetah"):
+        pytest.importorskip("mujoco")
+    for algo in EVERY_ALGO:
+        cfg = compose_cfg([f"experiment={preset}", f"algo={algo}", *ONE_STEP, *PRESETS[preset]])
+        summary = trainer.train(cfg, tmp_path / algo)
+        assert summary["algo"] == algo and summary["iterations"] == 1, algo
+        assert math.isfinite(summary[summary["headline_metric"]]), algo

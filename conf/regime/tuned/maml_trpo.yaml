@@ -1,0 +1,3 @@
+# MAML-TRPO on the Adam-inner grid presets: as MAML (regime/tuned/maml.yaml), no entropy bonus.
+defaults:
+  - /regime/tuned/maml@_here_
