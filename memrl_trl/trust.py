@@ -17,7 +17,9 @@ before anything is built and refuses every target that the user did not choose:
   that read files or unpickle by design (``TensorDict.load_memmap``, ``from_h5``, ...: :data:`REFUSED_WORDS`) are
   refused too. That list cannot be complete for libraries as large as torchrl and tensordict; a user who needs one
   of those names trusts it explicitly;
-* ``distribution`` keys holding a dotted path count as targets (``make_actor`` resolves them to a class);
+* ``distribution`` keys holding a dotted path count as targets (``make_actor`` resolves them to a class), and so
+  does the ``path`` of Hydra's lookups (:data:`LOOKUPS`: ``hydra.utils.get_class``, which a TorchRL actor's config
+  uses for its ``distribution_class``);
 * a saved config holds no interpolation at all: train.py saves it resolved (``to_container(resolve=True)``), so a
   ``${...}`` string in it was written by hand, and is refused wherever it sits. Resolving it instead would run
   resolvers (``oc.env`` reads the environment, ``oc.decode`` turns a string into a node with a target, and any
@@ -34,7 +36,7 @@ import re
 import types
 from collections.abc import Iterable, Mapping
 
-__all__ = ["DEFAULT_TRUSTED", "REFUSED_WORDS", "UntrustedTarget", "check_saved_config", "config_targets",
+__all__ = ["DEFAULT_TRUSTED", "LOOKUPS", "REFUSED_WORDS", "UntrustedTarget", "check_saved_config", "config_targets",
            "trust_names"]
 
 #: the dotted-path prefixes whose targets a saved config may name without being trusted explicitly
@@ -44,6 +46,12 @@ DEFAULT_TRUSTED = ("memrl_trl.", "torch.optim.", "torch.nn.", "torch.distributio
 REFUSED_WORDS = ("load", "pickle", "h5", "memmap", "remote", "exec", "system", "popen", "spawn", "import")
 _REFUSED = re.compile("|".join(REFUSED_WORDS), re.IGNORECASE)
 _TARGET_KEYS = ("_target_", "distribution")
+#: roots the refusal never suggests trusting: a saved config naming them is an attack, not a user's module
+_NEVER_SUGGESTED = ("torch", "builtins", "os", "io", "subprocess", "sys", "pickle", "shutil", "importlib")
+#: Hydra's lookups by name (``distribution_class: {_target_: hydra.utils.get_class, path: torchrl.modules.TanhNormal}``
+#: in a TorchRL actor's config): trusted as the thing their ``path`` names, which is checked as a target would be
+#: (``get_class(path=subprocess.Popen)`` hands the actor a class it will call)
+LOOKUPS = ("hydra.utils.get_class", "hydra.utils.get_method", "hydra.utils.get_object")
 _HOW = ("if {m} is a module of yours whose code you would run, trust it by name: python -m memrl_trl.evaluate RUN "
         "--trust-target {m} (also python -m memrl_trl.checkpoint convert), evaluate_run(..., "
         "trust_targets=[{m!r}]) in Python, or 'trust_targets=[{m}]' on train.py's command line when resuming")
@@ -193,6 +201,13 @@ def check_saved_config(config, source: str, *, trust: Iterable[str] = (), chosen
                     continue            # one of make_actor's named distributions, not a path
                 if isinstance(target, str) and "${" in target:
                     continue            # reported below as an interpolation
+                if key == "_target_" and target in LOOKUPS:
+                    key, target = "path", node.get("path")      # the lookup is what it looks up
+                    if isinstance(target, str) and "${" in target:
+                        continue
+                    if not isinstance(target, str):
+                        refused.append((f"{where}.path" if where else "path", target, "a lookup without a path"))
+                        continue
                 why = _problem(target, trust, chosen)
                 if why is not None:
                     refused.append((f"{where}.{key}" if where else key, target, why))
@@ -206,7 +221,8 @@ def check_saved_config(config, source: str, *, trust: Iterable[str] = (), chosen
     # the name to suggest: the module of a target outside the trusted ones (a refusal inside them is no module of
     # the user's to trust)
     module = next((t.rpartition(".")[0] or t for _, t, why in refused
-                   if isinstance(t, str) and why == "outside the trusted modules"), "mymodule")
+                   if isinstance(t, str) and why == "outside the trusted modules"
+                   and t.partition(".")[0] not in _NEVER_SUGGESTED), "mymodule")
     shown = "; ".join(lines[:6]) + (f"; and {len(lines) - 6} more" if len(lines) > 6 else "")
     raise UntrustedTarget(
         f"refusing to build the run saved in {source}: its config names code that is not trusted, which building "

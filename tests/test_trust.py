@@ -15,7 +15,7 @@ from omegaconf import OmegaConf
 
 from memrl_trl import checkpoint, evaluate, trainer
 from memrl_trl.checkpoint import load_checkpoint, save_checkpoint
-from memrl_trl.trust import UntrustedTarget, check_saved_config, config_targets, trust_names
+from memrl_trl.trust import LOOKUPS, UntrustedTarget, _walk, check_saved_config, config_targets, trust_names
 from memrl_trl.validation import ConfigError, check_run_config
 from tests.helpers import CONF, ROOT, TINY, compose_cfg
 
@@ -136,13 +136,15 @@ def test_the_evaluate_command_exits_2_naming_the_key_and_the_target(crafted):
     assert not marker.exists()
 
 
-def test_the_train_command_refuses_to_resume_it_with_exit_2(crafted, monkeypatch):
+def test_the_train_command_refuses_to_resume_it_with_exit_2(crafted, monkeypatch, capfd):
     from memrl_trl import cli
 
     run_dir, _, marker = crafted
     monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
     assert _exit_code(lambda: cli.main([*EXACT_TINY, "iterations=4", f"hydra.run.dir={run_dir}"])) == 2
-    assert "tasks._target_: 'torch.load'" in (run_dir / "train.log").read_text()
+    # a refused command writes nothing into the run dir (train.log included): the message is on the console
+    out = capfd.readouterr()
+    assert "tasks._target_: 'torch.load'" in out.out + out.err and "--trust-target mymodule" in out.out + out.err
     assert not marker.exists()
 
 
@@ -205,7 +207,11 @@ def test_every_target_of_the_packaged_configs_is_trusted():
         targets |= config_targets(yaml.safe_load(f.read_text()) or {})
     targets.discard("examples.velocity_env.VelocityEnv")       # a user's own module: trusted by name below
     assert len(targets) > 20
-    check_saved_config({f"node{i}": {"_target_": t} for i, t in enumerate(sorted(targets))}, "conf/")
+    lookups = [node for f in files for _, node in _walk(yaml.safe_load(f.read_text()) or {}, "")
+               if isinstance(node, dict) and node.get("_target_") in LOOKUPS]
+    assert lookups and all("path" in node for node in lookups)              # policy/torchrl_*.yaml's classes
+    nodes = [{"_target_": t} for t in sorted(targets - set(LOOKUPS))] + lookups
+    check_saved_config({f"node{i}": node for i, node in enumerate(nodes)}, "conf/")
     check_saved_config({"env": {"_target_": "examples.velocity_env.VelocityEnv"}}, "x", trust=["examples"])
 
 
@@ -352,6 +358,16 @@ def test_dotted_distributions_count_as_targets():
     check_saved_config({"policy": {"distribution": "torch.distributions.Normal"}}, "ckpt")
     with pytest.raises(UntrustedTarget, match=r"policy\.distribution: 'subprocess\.Popen'"):
         check_saved_config({"policy": {"distribution": "subprocess.Popen"}}, "ckpt")
+
+
+def test_hydras_lookups_are_checked_as_what_they_look_up():
+    tanh = {"_target_": "hydra.utils.get_class", "path": "torchrl.modules.TanhNormal"}
+    check_saved_config({"policy": {"distribution_class": tanh}}, "ckpt")
+    popen = {"_target_": "hydra.utils.get_class", "path": "subprocess.Popen"}
+    with pytest.raises(UntrustedTarget, match=r"policy\.distribution_class\.path: 'subprocess\.Popen'"):
+        check_saved_config({"policy": {"distribution_class": popen}}, "ckpt")
+    with pytest.raises(UntrustedTarget, match=r"policy\.cls\.path: None \(a lookup without a path\)"):
+        check_saved_config({"policy": {"cls": {"_target_": "hydra.utils.get_method"}}}, "ckpt")
 
 
 def test_trust_names_and_chosen_targets():
