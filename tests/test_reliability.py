@@ -190,8 +190,10 @@ def test_sigint_inside_a_functional_parameter_block_saves(tmp_path, signal_in_fo
     signal_in_forward(n=120, count=count)
     before = signal.getsignal(signal.SIGINT)
     with pytest.raises(RunInterrupted) as info:
-        trainer.train(compose_cfg([*TINY, "iterations=50", "eval_interval=100", f"exact={str(exact).lower()}"]),
-                      tmp_path)
+        # the collector calls the policy module inside to_module (the direct sampler binds θ into a frozen closure
+        # and calls no module hook)
+        trainer.train(compose_cfg([*TINY, "iterations=50", "eval_interval=100", f"exact={str(exact).lower()}",
+                                   "sampler_backend=collector"]), tmp_path)
     assert info.value.exit_code == 130 and isinstance(info.value, KeyboardInterrupt)
     state = load_checkpoint(_ckpt(tmp_path))
     assert state["iteration"] == info.value.iteration and state["iteration"] < 50
@@ -524,7 +526,7 @@ def test_the_evaluate_cli_refuses_unknown_keys_and_bad_options(good_run, tmp_pat
     proc = _spawn([str(run), "force_add=1", f"eval.out={tmp_path / 'cli'}"], tmp_path / "cli.log",
                   module="memrl_trl.evaluate")
     proc.join(60)
-    assert proc.exitcode == 1
+    assert proc.exitcode == 2                   # refused input, as train.py's
     assert re.search(r"error: force_add: the run's config has no such key", (tmp_path / "cli.log").read_text())
     assert not (tmp_path / "cli").exists()
 

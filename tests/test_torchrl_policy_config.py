@@ -93,7 +93,7 @@ def test_torchrl_categorical_actor_trains_and_evaluates_on_the_grid(tmp_path, cl
     (["policy.in_keys=[loc,scale]"], "policy: the actor reads ['loc', 'scale']"),
     (["policy._target_=torch.nn.Linear"], "policy: torch.nn.Linear could not be built"),
 ], ids=["deterministic", "wrong-out-keys", "not-an-actor"])
-def test_a_policy_the_library_cannot_adapt_exits_2_before_training(tmp_path, overrides, problem):
+def test_a_policy_the_library_cannot_adapt_exits_2_before_training(tmp_path, capfd, overrides, problem):
     GlobalHydra.instance().clear()
     root = logging.getLogger()
     handlers, level = list(root.handlers), root.level
@@ -108,6 +108,8 @@ def test_a_policy_the_library_cannot_adapt_exits_2_before_training(tmp_path, ove
                 root.removeHandler(h)
         root.setLevel(level)
     assert err.value.code == cli.EXIT_REFUSED
-    errors = [line for line in (run_dir / "train.log").read_text().splitlines() if "[ERROR]" in line]
+    # a refused command writes nothing into the run dir (train.log included): the paragraph is on the console
+    out = capfd.readouterr()
+    errors = [line for line in (out.out + out.err).splitlines() if "[ERROR]" in line]
     assert len(errors) == 1 and f"[ERROR] - {problem}" in errors[0], errors      # one paragraph
     assert not (run_dir / "checkpoints").exists()
