@@ -67,6 +67,17 @@ def assert_close_run(a: Path, b: Path, rtol: float = 1e-5, atol: float = 1e-6) -
 WALL_TIME_KEYS = ("wall_time_s", "train_transitions_per_s")
 
 
+def replay_policy(actions):
+    """A policy for ``env.rollout`` that plays ``actions`` in order, so that a bare and a wrapped env see the same."""
+    steps = iter(actions)
+
+    def policy(td):
+        td["action"] = next(steps)
+        return td
+
+    return policy
+
+
 def without_wall_times(summary: dict) -> dict:
     """A summary without the keys that measure wall time: what two runs of one config must share exactly."""
     return {k: v for k, v in summary.items() if k not in WALL_TIME_KEYS}

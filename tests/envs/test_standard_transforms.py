@@ -8,6 +8,7 @@ from tensordict import TensorDict
 from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, TransformedEnv
 
 from memrl_trl.envs import GridNavigationEnv, HalfCheetahVelEnv, PointNavigationEnv
+from tests.helpers import replay_policy
 
 H = 4              # the horizon: episodes end by truncation at step H, and the rollout runs on into a second one
 T = H + 3
@@ -38,17 +39,6 @@ FAMILIES = {"grid": _grid, "point_navigation": _point, "half_cheetah_vel": _chee
 OWN_COUNTER = "elapsed_steps"
 
 
-def _replay(actions):
-    """A policy that plays ``actions`` in order, so that the bare and the wrapped env see the same ones."""
-    steps = iter(actions)
-
-    def policy(td):
-        td["action"] = next(steps)
-        return td
-
-    return policy
-
-
 def _keys(td):
     return {k for k in td.keys(True, True) if k != "next"}
 
@@ -60,8 +50,8 @@ def test_the_standard_transforms_add_their_keys_beside_the_familys_own(family):
     own = set(bare.full_observation_spec.keys(True, True)) | set(bare.full_reward_spec.keys(True, True))
     assert not own & TRANSFORM_KEYS                                 # nothing for a transform to take over
     actions = [bare.action_spec.rand() for _ in range(T)]
-    plain = bare.rollout(T, _replay(actions), break_when_any_done=False)
-    rollout = wrapped.rollout(T, _replay(actions), break_when_any_done=False)
+    plain = bare.rollout(T, replay_policy(actions), break_when_any_done=False)
+    rollout = wrapped.rollout(T, replay_policy(actions), break_when_any_done=False)
 
     # the family's keys are exactly the bare env's, and the transforms add exactly theirs
     assert _keys(rollout) == _keys(plain) | TRANSFORM_KEYS | {("next", k) for k in TRANSFORM_KEYS}

@@ -24,7 +24,7 @@ from memrl_trl.envs import GridNavigationEnv, HalfCheetahVelEnv, PointNavigation
 from memrl_trl.envs.transforms import transformed_family_env
 from memrl_trl.modules import make_gaussian_policy, make_policy, stack_params
 from memrl_trl.validation import ConfigError
-from tests.helpers import compose_cfg
+from tests.helpers import compose_cfg, replay_policy
 
 LOC, SCALE = 0.25, 10.0          # ObservationNorm's affine map obs * SCALE + LOC (not standard_normal)
 REWARD_SCALE = 2.0
@@ -83,27 +83,17 @@ FAMILIES = {"grid": _grid, "point_navigation": _point, "half_cheetah_vel": _chee
             "metaworld_ml1": pytest.param(_metaworld, marks=needs_metaworld)}
 
 
-def _replay(actions):
-    steps = iter(actions)
-
-    def policy(td):
-        td["action"] = next(steps)
-        return td
-
-    return policy
-
-
 @pytest.mark.parametrize("make", FAMILIES.values(), ids=FAMILIES.keys())
 def test_an_observation_transform_changes_what_the_policy_sees_not_the_dynamics(make):
     env = make()
     T = env.horizon + 2                      # on into a second episode: the reset goes through the transforms too
     actions = [env.action_spec.rand() for _ in range(T)]
     env.set_seed(3)
-    plain = env.rollout(T, _replay(actions), break_when_any_done=False)
+    plain = env.rollout(T, replay_policy(actions), break_when_any_done=False)
     wrapped = transformed_family_env(env, [DoubleToFloat(), ObservationNorm(loc=LOC, scale=SCALE,
                                                                             in_keys=["observation"])])
     env.set_seed(3)                          # the same reset draws (start cells, MuJoCo's reset noise)
-    normed = wrapped.rollout(T, _replay(actions), break_when_any_done=False)
+    normed = wrapped.rollout(T, replay_policy(actions), break_when_any_done=False)
     for key in plain.keys(True, True):
         if "observation" in key:
             torch.testing.assert_close(normed[key], plain[key] * SCALE + LOC, msg=str(key))
