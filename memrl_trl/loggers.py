@@ -46,6 +46,7 @@ import json
 import logging
 import os
 import sys
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -192,7 +193,19 @@ def _purge_tensorboard(logger, resume_step: int, before: set[Path]) -> None:
     first.close()
     for f in set(Path(first.log_dir).glob("events.out.tfevents.*")) - before:
         f.unlink()              # the file the first writer opened: only its header, no event
+    # Readers take the files in name order, events.out.tfevents.<whole seconds>.<host>.<pid>...: the purging file
+    # must sort after the files it purges, which a start within the same second as the stopped run's does not
+    # promise (a forked worker's higher pid sorts after). Wait for the next second then (at most 1 s, rarely).
+    newest = max((_seconds(f) for f in before), default=0)
+    if time.time() < newest + 1:
+        time.sleep(newest + 1 - time.time())
     logger.experiment = SummaryWriter(log_dir=first.log_dir, purge_step=resume_step + 1)
+
+
+def _seconds(event_file: Path) -> int:
+    """The whole seconds in an event file's name (``events.out.tfevents.<seconds>.<host>...``); 0 if none."""
+    part = event_file.name.split(".")[3:4]
+    return int(part[0]) if part and part[0].isdigit() else 0
 
 
 def _continue_mlflow(logger, out: Path, resume_step: int | None) -> None:

@@ -311,3 +311,24 @@ def test_an_mlflow_resume_replays_up_to_the_checkpoint_and_retires_a_cut_short_c
         assert run.data.tags["memrl.continued_in"] == new
     assert [r.info.run_id for r in c.search_runs([a.experiment_id])] == [new]
     assert json.loads((tmp_path / MLFLOW_RUN).read_text())["run_id"] == new
+
+
+def test_the_purging_tensorboard_file_sorts_after_a_same_second_file_of_a_higher_pid(tmp_path):
+    """Readers take event files in name order; a resume within the stopped run's second (a forked worker's higher
+    pid) would otherwise come first, and the old file's steps after it."""
+    pytest.importorskip("tensorboard", reason="logger=tensorboard needs the tensorboard package ([loggers] extra)")
+    import time
+    from types import SimpleNamespace
+
+    from torch.utils.tensorboard import SummaryWriter
+
+    from memrl_trl.loggers import _purge_tensorboard
+
+    # a second ahead and a host name that sorts after any real one: without the wait the new file would sort first
+    stopped = tmp_path / f"events.out.tfevents.{int(time.time()) + 1}.~host.99999999.0"
+    stopped.write_bytes(b"")
+    logger = SimpleNamespace(experiment=SummaryWriter(log_dir=str(tmp_path)))
+    _purge_tensorboard(logger, 5, {stopped})
+    logger.experiment.close()
+    files = sorted(p.name for p in tmp_path.glob("events.out.tfevents.*"))
+    assert len(files) == 2 and files[0] == stopped.name
