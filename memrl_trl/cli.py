@@ -202,6 +202,43 @@ def _check_launcher(args: list[str]) -> None:
                                  f'pip install "memrl-trl[launchers]" (or pip install {package}).')
 
 
+def _check_sweep(args: list[str]) -> None:
+    """Compose and check every job of a sweep (``-m``) before the first one runs: Hydra composes each job only when
+    it launches it, so an unknown option or a value out of range in the fifth job would show only after four runs.
+    Refused with exit code 2, naming the job's overrides. Other sweepers (``hydra/sweeper=...``), other flags
+    (``--config-dir``) and overrides this cannot expand are left to Hydra."""
+    if not any(a in ("-m", "--multirun") for a in args):
+        return
+    overrides = [a for a in args if not a.startswith("-")]
+    # another sweeper, or a flag beside -m (--config-dir DIR, --cfg job, ...): not this check's business
+    if any(a.startswith("-") and a not in ("-m", "--multirun") for a in args) or \
+            any(o.lstrip("+~").startswith("hydra/sweeper") for o in overrides):
+        return
+    try:
+        from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+
+        ours = [o for o in overrides if not o.lstrip("+~").startswith(("hydra.", "hydra/"))]
+        parsed = OverridesParser.create().parse_overrides(ours)
+        jobs = BasicSweeper.split_arguments(parsed, None)[0]
+        swept = {o.get_key_element() for o in parsed if o.is_sweep_override()}
+    except Exception:               # let Hydra say what it cannot parse, in its own words
+        return
+    from memrl_trl.validation import check_run_config
+
+    for i, job in enumerate(jobs):
+        try:
+            check_run_config(compose_config(*job))
+        except Exception as err:
+            what = f"{type(err).__name__}: " if not isinstance(err, ValueError) else ""
+            values = " ".join(o for o in job if o.partition("=")[0] in swept)
+            # before Hydra configures logging: the command's own one line on stderr, as Hydra's refusals are
+            sys.stderr.write(f"memrl-train: sweep job {i} of {len(jobs)} ({values}) cannot run: {what}"
+                             f"{(str(err).splitlines() or [''])[0].rstrip('.')}. No job was started; fix it or drop "
+                             f"it from the sweep.\n")
+            raise SystemExit(EXIT_REFUSED) from None
+
+
 def _put_cwd_on_path() -> None:
     """Put the current directory first on ``sys.path``, as ``python -m memrl_trl`` has it, so that a ``_target_``
     in the user's own module beside them (``env._target_=my_env.make``) imports under the ``memrl-train`` console
@@ -242,6 +279,7 @@ def main(argv: list[str] | None = None) -> None:
     args = list(sys.argv[1:] if argv is None else argv)
     _check_launcher(args)
     _put_cwd_on_path()
+    _check_sweep(args)
     args = _process_args(args)
     global _task_started
     saved = sys.argv

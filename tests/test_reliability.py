@@ -629,6 +629,22 @@ def test_a_refused_command_exits_2_naming_the_field_and_leaves_the_run_dir_as_it
     assert _hashes(run) == before
 
 
+def test_a_sweep_with_a_job_that_cannot_run_is_refused_before_any_job_starts(tmp_path):
+    sweep = tmp_path / "sweep"
+    code, text = _train_py(["-m", *TINY, "algo=memrl,maml", "inner.beta=0.05,-1", "logger=none",
+                            f"hydra.sweep.dir={sweep}"], tmp_path / "sweep.log")
+    assert code == 2, text[-3000:]
+    assert re.search(r"sweep job 1 of 4 \(algo=memrl inner\.beta=-1\) cannot run: inner\.beta .* must be > 0", text), \
+        text[-3000:]
+    assert not sweep.exists()                               # no job ran, none wrote a run dir
+
+
+def test_a_sweep_check_passes_a_sweep_that_can_run():
+    from memrl_trl import cli
+
+    cli._check_sweep(["-m", *TINY, "algo=memrl,maml,maml_trpo", "inner.beta=0.05,0.1"])   # raises if refused
+
+
 def test_a_command_refused_while_a_run_trains_leaves_its_dir_as_it_was(tmp_path):
     """The second command (the same one, and one with a bad value) while the first holds the run dir: the first is
     held still (SIGSTOP) so that only the second could change a byte meanwhile."""
