@@ -16,8 +16,11 @@ load of a shared machine hits every implementation alike):
   costs; it has no pure-torch counterpart.
 
 A ``sampling only`` block times one batch of the direct sampler against the pure-torch rollout, which separates
-the sampling from the gradient work. β = 1e-4, λ = 1, α = 0.1, baseline ``"none"``: the values set the arithmetic,
-not the speed (every implementation does the same operations whatever they are).
+the sampling from the gradient work. A ``whole train() loop`` row runs ``trainer.train`` on ``experiment=point_nav``
+(the peers' estimator and init) at the same [B, D] and K for ``--loop-iterations`` iterations (3 runs): its
+transitions/s are over the loop, with the evaluations and the final figures and summary timed apart. β = 1e-4,
+λ = 1, α = 0.1, baseline ``"none"`` elsewhere: the values set the arithmetic, not the speed (every implementation
+does the same operations whatever they are).
 
 The throughput of pytorch-maml-rl's whole pipeline on this task, about 13k transitions/s, is quoted as a
 constant: it was measured earlier by the team on this machine, not by this script.
@@ -170,6 +173,58 @@ def time_calls(built: dict[str, Bench], repeats: int, transitions: int) -> dict[
     return out
 
 
+def whole_loop(B: int, D: int, K: int, iterations: int, repeats: int) -> dict:
+    """``trainer.train`` on ``experiment=point_nav`` (the peers' estimator, their init) at [B, D], K inner steps,
+    ``iterations`` meta-iterations: the median over ``repeats`` runs of the loop's time, which is the call's wall
+    time less its evaluations (t = 0 and the last, on 100 held-out goals) and its final checkpoint, figures and
+    summary, each reported apart. Everything else a run does is in the loop: sampling, the inner and meta steps, the
+    progress and metrics bookkeeping, the checkpoints in between (``checkpoint_interval`` = 10)."""
+    import tempfile
+
+    from memrl_trl import run_state
+    from memrl_trl.cli import compose_config
+    from memrl_trl.trainer import train
+
+    cfg = compose_config("experiment=point_nav", "transitions=null", f"iterations={iterations}",
+                         f"eval_interval={iterations}", "progress=false", "logger=none", f"inner.steps={K}",
+                         f"algo.meta_batch_size={B}", f"env.num_trajectories={D}",
+                         f"num_threads={torch.get_num_threads()}")
+    spent = {"evaluate": 0.0, "finish": 0.0}
+
+    def timed(name, method):
+        def call(self, *a, **k):
+            t0 = time.perf_counter()
+            try:
+                return method(self, *a, **k)
+            finally:
+                spent[name] += time.perf_counter() - t0
+        return call
+
+    originals = {name: getattr(run_state.Run, name) for name in spent}
+    runs = []
+    try:
+        for name, method in originals.items():
+            setattr(run_state.Run, name, timed(name, method))
+        for _ in range(repeats):
+            spent.update(evaluate=0.0, finish=0.0)
+            with tempfile.TemporaryDirectory() as out:
+                t0 = time.perf_counter()
+                summary = train(cfg, out)
+                wall = time.perf_counter() - t0
+            runs.append({"wall_s": wall, "evaluation_s": spent["evaluate"], "finish_s": spent["finish"],
+                         "loop_s": wall - spent["evaluate"] - spent["finish"],
+                         "transitions": summary["train_transitions"]})
+    finally:
+        for name, method in originals.items():
+            setattr(run_state.Run, name, method)
+    loop = statistics.median(r["loop_s"] for r in runs)
+    transitions = runs[0]["transitions"]
+    return {"iterations": iterations, "repeats": repeats, "transitions": transitions, "ms": 1e3 * loop / iterations,
+            "transitions_per_s": transitions / loop,
+            "evaluation_s": statistics.median(r["evaluation_s"] for r in runs),
+            "finish_s": statistics.median(r["finish_s"] for r in runs), "runs": runs}
+
+
 def matmul_floor(B: int, D: int, K: int, repeats: int = 5) -> dict:
     """The batched GEMMs one meta-iteration cannot avoid, alone (the grid benchmark's measurement, with this MLP:
     2 → 64 → 64 → 2, H = 100)."""
@@ -223,6 +278,11 @@ def table(report: dict) -> str:
             ratio = f"{r['ms'] / pure['ms']:.2f}×" if pure else ""
             lines.append(f"| {label} | {impl} | {r['ms']:.1f} | {r['cpu_ms']:.1f} | "
                          f"{_fmt_rate(r['transitions_per_s'])} | {ratio} |")
+    w = report.get("whole_loop")
+    if w:
+        lines.append(f"| whole train() loop, {w['iterations']} iterations (per iteration) | experiment=point_nav "
+                     f"(peers' estimator); evaluation {w['evaluation_s']:.1f} s and final outputs "
+                     f"{w['finish_s']:.1f} s apart | {w['ms']:.1f} | | {_fmt_rate(w['transitions_per_s'])} | |")
     f = report["floor"]
     lines.append(f"| meta-iteration (K={s['K']}) | matmul floor ({f['gflops']:.0f} GFLOP/s) | {f['ms']:.1f} | | "
                  f"{_fmt_rate(f['transitions_per_s'])} | |")
@@ -344,6 +404,8 @@ def main(argv=None) -> dict:
     p.add_argument("--K", type=int, default=2, help="inner steps per meta-iteration (default 2)")
     p.add_argument("--threads", type=int, default=1, help="torch.set_num_threads for the run (default 1)")
     p.add_argument("--repeats", type=int, default=None)
+    p.add_argument("--loop-iterations", type=int, default=20,
+                   help="meta-iterations of each whole train() run (default 20; 3 runs)")
     args = p.parse_args(argv)
     if args.K < 1:
         p.error(f"--K must be >= 1; got {args.K}")
@@ -362,6 +424,9 @@ def main(argv=None) -> dict:
     report["results"] = time_calls({i: build(i, B, D, K) for i in IMPLS}, reps, K * B * D * H)
     print("sampling only ...", flush=True)
     report["sampling"] = time_calls({i: build_sampling(i, B, D) for i in SAMPLING}, reps, B * D * H)
+    iterations = 3 if args.quick else args.loop_iterations
+    print(f"whole train() loop: {iterations} iterations ...", flush=True)
+    report["whole_loop"] = whole_loop(B, D, K, iterations, 1 if args.quick else 3)
     report["floor"] = matmul_floor(B, D, K)
     report["drift"] = parameter_drift(B, D, K)
     pure = report["results"]["pure-torch"]["ms"]

@@ -104,6 +104,13 @@ def test_quick_point_nav_benchmark_writes_json_png_and_markdown(tmp_path):
     assert [t["target"] for t in report["targets"]] == ["transitions/s", "time / pure-torch"]
     assert all(isinstance(t["met"], bool) for t in report["targets"])
     assert report["quoted"]["transitions_per_s"] == 13_000 and "not by this script" in report["quoted"]["source"]
+    loop = report["whole_loop"]                 # train() on experiment=point_nav at the quick [B, D], 3 iterations
+    assert loop["transitions"] == loop["iterations"] * s["K"] * s["B"] * s["D"] * s["H"]
+    for run in loop["runs"]:
+        assert 0 < run["loop_s"] < run["wall_s"] and run["evaluation_s"] > 0 and run["finish_s"] > 0
+        assert run["loop_s"] == pytest.approx(run["wall_s"] - run["evaluation_s"] - run["finish_s"])
+    assert loop["transitions_per_s"] == pytest.approx(loop["transitions"] / loop["runs"][0]["loop_s"])
+    assert "whole train() loop" in stdout
     assert (tmp_path / "point_nav.png").read_bytes()[:4] == b"\x89PNG"
     md = (tmp_path / "point_nav.md").read_text()
     assert "python benchmarks/point_nav.py --quick" in md and "Targets" in md
