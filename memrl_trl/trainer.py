@@ -38,7 +38,7 @@ What a run guarantees:
   writes the run directory. A process that dies, or hangs for ``dist_timeout`` seconds, ends the job: the others
   stop with :class:`~memrl_trl.distributed.ProcessGroupLost` (exit code 4), rank 0 first saving the last complete
   iteration, so the same command resumes it (with any number of processes); so does the death of the torchrun
-  agent. Rank 0's evaluations do not count against ``dist_timeout`` (:class:`~memrl_trl.distributed.PeerWatch`).
+  agent. Rank 0's evaluations do not count against ``dist_timeout`` (:class:`~memrl_trl.peer_watch.PeerWatch`).
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from memrl_trl import cli
-from memrl_trl import distributed as distributed_module
+from memrl_trl import peer_watch as peer_watch_module
 from memrl_trl.checkpoint import load_checkpoint
 from memrl_trl.distributed import PeerWatch, ProcessGroupLost, TaskShard, split
 from memrl_trl.trainer import train
@@ -82,7 +82,7 @@ def test_the_peer_watch_tells_a_lost_process_from_an_interrupted_one_and_waits_f
     one that stopped beating without a record is (a SIGKILL), as is one that recorded another outcome."""
     import torch.distributed as dist
 
-    monkeypatch.setattr(distributed_module, "BEAT_S", 0.02)
+    monkeypatch.setattr(peer_watch_module, "BEAT_S", 0.02)
     store = dist.HashStore()
     zero, one = PeerWatch(store, 0, 2, timeout_s=0.3), PeerWatch(store, 1, 2, timeout_s=0.3)
     try:
