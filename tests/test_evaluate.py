@@ -142,11 +142,11 @@ def test_a_group_override_comes_with_its_options_own_defaults(option):
     from omegaconf import OmegaConf
 
     from memrl_trl.cli import compose_config
-    from memrl_trl.evaluate import _apply_overrides
+    from memrl_trl.run_overrides import apply_overrides
 
     group, name = option.split("/")
     run_cfg = compose_cfg(TINY)
-    cfg = _apply_overrides(run_cfg, [f"{group}={name}"])
+    cfg = apply_overrides(run_cfg, [f"{group}={name}"])
     node = cfg[group]
     assert "_target_" in node, OmegaConf.to_yaml(node)
     (get_method if group == "policy" else get_class)(node._target_)           # it names something importable
@@ -154,11 +154,11 @@ def test_a_group_override_comes_with_its_options_own_defaults(option):
     assert OmegaConf.to_container(node) == OmegaConf.to_container(want)
     # a value override after the swap still applies to the swapped-in node
     key = {"inner": "steps", "algo": "meta_batch_size", "policy": "hidden"}[group]
-    assert _apply_overrides(cfg, [f"{group}.{key}=3"])[group][key] == 3
+    assert apply_overrides(cfg, [f"{group}.{key}=3"])[group][key] == 3
 
 
 def test_a_group_option_that_sets_global_keys_is_refused():
-    from memrl_trl.evaluate import _apply_overrides
+    from memrl_trl.run_overrides import apply_overrides
 
     with pytest.raises(ValueError, match="regime=peers: conf/regime/peers.yaml sets keys across the whole config"):
-        _apply_overrides(compose_cfg(TINY), ["regime=peers"])
+        apply_overrides(compose_cfg(TINY), ["regime=peers"])
