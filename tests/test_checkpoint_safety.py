@@ -14,7 +14,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from memrl_trl import checkpoint, evaluate, trainer
+from memrl_trl import checkpoint, evaluate, pickle_scan, trainer
 from memrl_trl.checkpoint import (
     FORMAT_VERSION,
     CheckpointError,
@@ -166,7 +166,7 @@ def test_crafted_files_of_every_pickle_kind_are_refused(kind, good_run, tmp_path
 def test_pickle_globals_resolves_stack_global_through_the_memo():
     """``STACK_GLOBAL`` takes module and name from the stack, here fetched back from the memo."""
     data = pickle.dumps((io.BytesIO, io.BytesIO, RunsCode("x")), protocol=4)
-    found = checkpoint._globals_of(data)
+    found = pickle_scan._globals_of(data)
     assert {"_io.BytesIO", "builtins.exec"} <= found
 
 
