@@ -3,9 +3,9 @@ evaluations it logs, what it saves when it stops early, and its summary and figu
 
 :class:`Run` holds what :func:`~memrl_trl.trainer.train` needs to continue a run exactly (the iteration, w and the
 meta-optimizer, every random generator, the evaluation history, the wall time and the sampled transitions), and
-only rank 0 (``shard.is_writer``) writes. :func:`read_checkpoint` reads and checks the checkpoint to resume from;
-:meth:`Run.stop` turns what stopped a run (a signal, a divergence, a lost process) into the error that says what
-was saved.
+only rank 0 (``shard.is_writer``) writes. :func:`~memrl_trl.resume.read_checkpoint` reads and checks the
+checkpoint to resume from; :meth:`Run.stop` turns what stopped a run (a signal, a divergence, a lost process) into
+the error that says what was saved.
 """
 
 from __future__ import annotations
@@ -19,22 +19,20 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import torch
-from tensordict import TensorDictBase
 
-from memrl_trl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from memrl_trl.distributed import ProcessGroupLost, TaskShard, peer_watch
+from memrl_trl.checkpoint import CheckpointError, save_checkpoint
+from memrl_trl.distributed import ProcessGroupLost, peer_watch
 from memrl_trl.envs.family import SupportsFigures, flat_task_fields, random_generators
 from memrl_trl.interrupts import RunInterrupted, Signals, SignalStop
 from memrl_trl.plotting import plot_inner_step_curves, plot_learning_curve
+from memrl_trl.resume import AFRESH, dotted_key
 from memrl_trl.rundir import config_changes, describe_changes, write_json
-from memrl_trl.trust import UntrustedTarget, check_saved_config
 from memrl_trl.validation import NonFiniteError, all_finite, check_evaluation, describe_nonfinite
 
 if TYPE_CHECKING:
     from memrl_trl.build import RunComponents
 
-__all__ = ["CHECKPOINT", "MAX_PER_TASK_LOGS", "Run", "check_finite", "check_layout", "log_evaluation",
-           "read_checkpoint"]
+__all__ = ["CHECKPOINT", "MAX_PER_TASK_LOGS", "Run", "log_evaluation"]
 
 log = logging.getLogger(__name__)
 
@@ -42,97 +40,6 @@ log = logging.getLogger(__name__)
 CHECKPOINT = Path("checkpoints") / "last.pt"
 #: per-task metrics are logged only for task sets this small (one CSV file per task and metric)
 MAX_PER_TASK_LOGS = 16
-_AFRESH = "To start this run afresh instead, pass resume=false or another hydra.run.dir (resume=false moves the " \
-          "old run to previous/<time>/)."
-
-
-def _key(key) -> str:
-    return ".".join(key) if isinstance(key, tuple) else str(key)
-
-
-def check_layout(state, path: Path) -> None:
-    """Refuse a loadable file that is not a run's checkpoint (a foreign state, a hand-made file)."""
-    problems = []
-    if not isinstance(state, dict):
-        problems.append(f"its top level is a {type(state).__name__}, not a dict")
-        state = {}
-    if not isinstance(state.get("iteration"), int) or state["iteration"] < 0:
-        problems.append("no integer 'iteration'")
-    algo = state.get("algo")
-    if not isinstance(algo, dict) or not isinstance(algo.get("w"), TensorDictBase):
-        problems.append("no 'algo' entry with the parameters 'w'")
-    rng = state.get("rng")
-    if not isinstance(rng, dict) or not isinstance(rng.get("torch"), torch.Tensor):
-        problems.append("no 'rng' states")
-    if not isinstance(state.get("history"), list) or not state.get("history"):
-        problems.append("no evaluation 'history'")
-    if not isinstance(state.get("config"), dict):
-        problems.append("no 'config'")
-    if problems:
-        raise CheckpointError(f"{path} is not a memrl-trl run checkpoint ({'; '.join(problems)}): a file written "
-                              f"by another tool, or by hand. {_AFRESH}")
-
-
-def _tensors(obj, where: str):
-    """``(where, tensor)`` for every floating-point tensor under ``obj`` (dicts, lists, TensorDicts)."""
-    if isinstance(obj, torch.Tensor):
-        if obj.is_floating_point():
-            yield where, obj
-    elif isinstance(obj, TensorDictBase):
-        for key, value in obj.items(True, True):
-            yield from _tensors(value, f"{where}[{_key(key)}]")
-    elif isinstance(obj, dict):
-        for key, value in obj.items():
-            yield from _tensors(value, f"{where}/{key}")
-    elif isinstance(obj, (list, tuple)):
-        for i, value in enumerate(obj):
-            yield from _tensors(value, f"{where}[{i}]")
-
-
-def check_finite(state: dict, path: Path) -> None:
-    """Refuse a checkpoint whose algorithm state (w, the meta-optimizer) holds a NaN or Inf: a run never saves a
-    non-finite w, so the file was damaged or edited, and resuming would only report a divergence."""
-    bad = [where for where, value in _tensors(state["algo"], "algo") if not all_finite(value)]
-    if bad:
-        more = f" and {len(bad) - 3} more" if len(bad) > 3 else ""
-        raise CheckpointError(f"{path} is corrupt: {', '.join(bad[:3])}{more} hold(s) a NaN or Inf, which a run never "
-                              f"saves (it keeps the last finite iteration), so the file was damaged or edited. Use "
-                              f"another checkpoint. {_AFRESH}")
-
-
-def read_checkpoint(path: Path, shard: TaskShard, resume: bool, trust: tuple[str, ...] = (),
-                    chosen: frozenset[str] = frozenset()) -> dict | None:
-    """The checkpoint to resume from (``None``: start afresh), read and checked by rank 0 and handed to every
-    process, so that the other processes need not see rank 0's files (multi-node jobs); a refusal reaches all.
-
-    Its saved config must name trusted targets only (:func:`~memrl_trl.trust.check_saved_config` with ``trust``,
-    the command's ``trust_targets``, and ``chosen``, the targets of the command's own config)."""
-    found = None
-    if shard.is_writer and resume and path.exists():
-        try:
-            if not path.is_file():
-                raise CheckpointError(f"{path} is a {'folder' if path.is_dir() else 'special file'}, not a checkpoint "
-                                      f"file: move it away, or pass the run dir that holds the checkpoint. {_AFRESH}")
-            try:
-                state = load_checkpoint(path)
-            except CheckpointError as err:
-                raise CheckpointError(f"{err} {_AFRESH}") from None
-            check_layout(state, path)
-            check_saved_config(state["config"], str(path), trust=trust, chosen=chosen)
-            check_finite(state, path)
-            found = ("state", state)
-        except CheckpointError as err:
-            found = ("refused", str(err))
-        except UntrustedTarget as err:
-            found = ("untrusted", f"{err} {_AFRESH}")
-    found = shard.broadcast(found)
-    if found is None:
-        return None
-    if found[0] in ("refused", "untrusted"):
-        raise (CheckpointError if found[0] == "refused" else UntrustedTarget)(found[1])
-    return found[1]
-
-
 def log_evaluation(logger, evaluator, entry: dict) -> None:
     """``eval/<metric>`` for every mean over tasks, and ``eval/task_<i>/<metric>`` for small task sets."""
     if logger is None:
@@ -200,8 +107,8 @@ class Run:
 
     def _check_fits(self, state: dict, changes: dict) -> None:
         """Refuse a checkpoint whose w does not fit this config's policy, naming the entry and the shapes."""
-        theirs = {_key(k): tuple(v.shape) for k, v in state["algo"]["w"].items(True, True)}
-        mine = {_key(k): tuple(v.shape) for k, v in self.algo.w.data.items(True, True)}
+        theirs = {dotted_key(k): tuple(v.shape) for k, v in state["algo"]["w"].items(True, True)}
+        mine = {dotted_key(k): tuple(v.shape) for k, v in self.algo.w.data.items(True, True)}
         if theirs == mine:
             return
         key = next(k for k in sorted(set(theirs) | set(mine)) if theirs.get(k) != mine.get(k))
@@ -210,7 +117,7 @@ class Run:
         raise CheckpointError(
             f"{self.ckpt_path} does not fit this run's policy: w[{key}] has shape {shape['saved']} in the checkpoint "
             f"but {shape['now']} in this config (config values changed since it was written: {changed}). Resume "
-            f"with the checkpoint's values of those keys. {_AFRESH}")
+            f"with the checkpoint's values of those keys. {AFRESH}")
 
     def load(self, state: dict) -> dict:
         """Continue from ``state``; returns the config changes since it was written (``config_changes``)."""
@@ -231,7 +138,7 @@ class Run:
         except (RuntimeError, ValueError, KeyError, TypeError, IndexError) as err:
             raise CheckpointError(
                 f"{self.ckpt_path} could not be restored into this run ({type(err).__name__}: {err}); config values "
-                f"changed since it was written: {describe_changes(changes)}. {_AFRESH}") from None
+                f"changed since it was written: {describe_changes(changes)}. {AFRESH}") from None
         self.iteration = state["iteration"]
         self.history = list(state["history"])
         self.config_history = list(state.get("config_history") or

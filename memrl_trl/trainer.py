@@ -71,7 +71,8 @@ from memrl_trl.envs.family import task_index
 from memrl_trl.interrupts import Signals
 from memrl_trl.loggers import build_logger, close_logger, log_hparams
 from memrl_trl.objectives.policy_gradient import sampled_return
-from memrl_trl.run_state import CHECKPOINT, MAX_PER_TASK_LOGS, Run, log_evaluation, read_checkpoint
+from memrl_trl.resume import read_checkpoint
+from memrl_trl.run_state import CHECKPOINT, MAX_PER_TASK_LOGS, Run, log_evaluation
 from memrl_trl.rundir import RunLock, archive_outputs, clean_temp_files, truncate_csv_logs
 from memrl_trl.streams import PHASES
 from memrl_trl.trust import config_targets, trust_names

@@ -400,4 +400,4 @@ def test_every_code_path_that_reads_a_saved_config_checks_it():
         if "load_checkpoint(" in text.replace("def load_checkpoint(", "") and reads_config.search(text):
             assert "check_saved_config(" in text, p
             checked.append(p.relative_to(ROOT).as_posix())
-    assert {"memrl_trl/evaluate.py", "memrl_trl/run_state.py", "experiments/presets.py"} <= set(checked)
+    assert {"memrl_trl/evaluate.py", "memrl_trl/resume.py", "experiments/presets.py"} <= set(checked)
