@@ -131,13 +131,18 @@ def test_wandb_logger_offline_writes_the_run_under_the_run_dir(tmp_path, monkeyp
     assert exit_code == 0                                              # the trainer finished the W&B run
 
 
+def _mlflow():
+    """The mlflow module, or a skip naming the package of the [loggers] extra that is missing."""
+    mlflow = pytest.importorskip("mlflow", reason="logger=mlflow needs mlflow-skinny ([loggers] extra)")
+    pytest.importorskip("sqlalchemy", reason="MLflow's SQLite store needs sqlalchemy ([loggers] extra)")
+    pytest.importorskip("alembic", reason="MLflow's SQLite store needs alembic ([loggers] extra)")
+    return mlflow
+
+
 @pytest.mark.slow            # creating MLflow's SQLite store runs its schema migrations: about 6 s
 @pytest.mark.filterwarnings("ignore:The ``noload`` loader strategy is deprecated")     # MLflow's use of SQLAlchemy
 def test_mlflow_logger_writes_a_local_store_under_the_run_dir(tmp_path, monkeypatch):
-    pytest.importorskip("mlflow", reason="logger=mlflow needs mlflow-skinny ([loggers] extra)")
-    pytest.importorskip("sqlalchemy", reason="MLflow's SQLite store needs sqlalchemy ([loggers] extra)")
-    pytest.importorskip("alembic", reason="MLflow's SQLite store needs alembic ([loggers] extra)")
-    import mlflow
+    mlflow = _mlflow()
 
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     cfg, out, expected = _train(tmp_path, "mlflow")
@@ -239,10 +244,7 @@ def test_tensorboard_after_kill_and_resume_holds_every_step_once(tmp_path):
 @pytest.mark.slow            # MLflow's schema migrations: about 6 s
 @pytest.mark.filterwarnings("ignore:The ``noload`` loader strategy is deprecated")     # MLflow's use of SQLAlchemy
 def test_mlflow_after_kill_and_resume_holds_one_finished_run_with_every_step_once(tmp_path, monkeypatch):
-    pytest.importorskip("mlflow", reason="logger=mlflow needs mlflow-skinny ([loggers] extra)")
-    pytest.importorskip("sqlalchemy", reason="MLflow's SQLite store needs sqlalchemy ([loggers] extra)")
-    pytest.importorskip("alembic", reason="MLflow's SQLite store needs alembic ([loggers] extra)")
-    import mlflow
+    mlflow = _mlflow()
     from mlflow.entities import ViewType
 
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
@@ -285,10 +287,7 @@ def test_mlflow_after_kill_and_resume_holds_one_finished_run_with_every_step_onc
 def test_an_mlflow_resume_replays_up_to_the_checkpoint_and_retires_a_cut_short_continuation(tmp_path, monkeypatch):
     """A continuation of run A that died before recording its id (tagged ``memrl.resumed_from=A``) is retired by
     the next resume, which replays A's steps up to the checkpoint, the last value of a step logged twice."""
-    pytest.importorskip("mlflow", reason="logger=mlflow needs mlflow-skinny ([loggers] extra)")
-    pytest.importorskip("sqlalchemy", reason="MLflow's SQLite store needs sqlalchemy ([loggers] extra)")
-    pytest.importorskip("alembic", reason="MLflow's SQLite store needs alembic ([loggers] extra)")
-    import mlflow
+    mlflow = _mlflow()
 
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     monkeypatch.delenv("MLFLOW_RUN_ID", raising=False)
