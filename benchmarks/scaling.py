@@ -1,8 +1,10 @@
-"""Task-parallel scaling: meta-iterations per second with 1 and 2 processes (``torchrun``), and the all-reduce cost.
+"""Task-parallel scaling: meta-iterations per second with 1 and 2 processes (``torchrun``), against 2 torch threads
+in one process, and the all-reduce cost.
 
 Each setting is trained from the same seed, as a user would run it: ``python train.py ...`` (1 process) and
 ``torchrun --standalone --nproc_per_node=2 train.py ...`` (2 processes, gloo), alternating 1, 2, 1, 2, ...
-(``--repeats`` pairs, so that the load of a shared machine hits both alike). The timing of
+(``--repeats`` rounds, so that the load of a shared machine hits both alike); each round also runs one process with
+two torch threads (``python train.py ... num_threads=2``, ``OMP_NUM_THREADS=2``), the other way to use both cores. The timing of
 an iteration is the trainer's own ``time/iter_ms`` metric, logged by rank 0: from drawing the meta-batch to the
 training metrics, i.e. the sampling, the inner solves, the all-reduce of the meta-direction and rank 0's wait for
 the slowest process (the t = 0 and final evaluations, on rank 0 alone, are outside it). The first
@@ -16,6 +18,8 @@ Settings:
   (``tasks=uniform``), B = 64 tasks, D = 100 trajectories, the direct sampler.
 * ``cheetah_vel``: HalfCheetah-Vel at the reduced preset (``experiment=cheetah_vel``: B = 10, D = 10, H = 100),
   with a smaller evaluation (2 velocities, 1 draw, 2 episodes) since only training is timed.
+* ``point_nav``: MAML's 2-D navigation at the peers' config (``experiment=point_nav``: B = 20, D = 20, H = 100,
+  MEMRL's K inner steps of the peers' estimator), with 2 held-out goals of 2 episodes as the evaluation.
 
 The all-reduce row times ``dist.all_reduce`` of |θ| float64 numbers (what :meth:`memrl_trl.distributed.TaskShard.mean`
 sends once per iteration) between 2 gloo processes on this machine, for each setting's policy: with the per-task
@@ -32,17 +36,20 @@ only thing that grows with the model: nothing grows with N but the ring's steps.
 
 Usage::
 
-    python benchmarks/scaling.py            # both settings, about 6 minutes on 2 cores
+    python benchmarks/scaling.py            # every setting, about 10 minutes on 2 cores
+    python benchmarks/scaling.py --settings point_nav   # one setting (writes scaling_point_nav.{json,md})
     python benchmarks/scaling.py --quick    # the grid at B = 4, D = 5, 4 iterations (seconds; the test runs it)
 
 It prints a table and writes ``scaling.json`` and ``scaling.md`` under ``--out`` (default ``benchmarks/results``;
-``--quick`` defaults to a temporary directory).
+``--quick`` defaults to a temporary directory); a subset of ``--settings`` writes ``scaling_<names>.{json,md}``, so
+that the full report is not replaced by a part of it.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import platform
 import statistics
@@ -61,6 +68,7 @@ SETTINGS = {
              "env.num_trajectories=100", "sampler_backend=direct"],
     "cheetah_vel": ["experiment=cheetah_vel", "transitions=null", "tasks.num_eval_tasks=2", "evaluator.repeats=1",
                     "evaluator.episodes=2"],
+    "point_nav": ["experiment=point_nav", "transitions=null", "tasks.num_eval_tasks=2", "evaluator.episodes=2"],
 }
 QUICK = {"grid": ["experiment=paper", "tasks=uniform", "tasks.num_eval_tasks=3", "algo.meta_batch_size=4",
                   "env.num_trajectories=5", "sampler_backend=direct"]}
@@ -81,18 +89,25 @@ def _iteration_ms(run: Path) -> list[float]:
         return [float(row[1]) for row in csv.reader(f)]
 
 
-def train(args: list[str], run: Path, processes: int) -> dict:
-    """One training run; returns its per-iteration times and the command's wall time."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+#: how each round uses the cores: label -> (processes, torch threads per process)
+MODES = {"1": (1, 1), "2": (2, 1), "1x2": (1, 2)}
+
+
+def train(args: list[str], run: Path, processes: int, threads: int = 1) -> dict:
+    """One training run; returns its per-iteration times, its sampled transitions per iteration and the command's
+    wall time."""
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
     launcher = [sys.executable] if processes == 1 else \
         [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={processes}"]
-    cmd = [*launcher, str(ROOT / "train.py"), *args, f"hydra.run.dir={run}"]
+    cmd = [*launcher, str(ROOT / "train.py"), *args, f"num_threads={threads}", f"hydra.run.dir={run}"]
     start = time.perf_counter()
     proc = subprocess.run(cmd, cwd=run.parent, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - start
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
-    return {"iteration_ms": _iteration_ms(run), "command_wall_s": round(wall, 2)}
+    summary = json.loads((run / "summary.json").read_text())
+    return {"iteration_ms": _iteration_ms(run), "command_wall_s": round(wall, 2),
+            "transitions_per_iteration": summary["train_transitions"] / summary["iterations"]}
 
 
 def same_w(a: Path, b: Path) -> bool:
@@ -158,27 +173,41 @@ def sizes_of(args: list[str]) -> tuple[int, int]:
 
 def measure(name: str, args: list[str], iterations: int, warmup: int, repeats: int, work: Path) -> dict:
     args = [*args, *COMMON, f"iterations={iterations}", f"eval_interval={iterations}"]
-    runs: dict[int, list[dict]] = {1: [], 2: []}
+    runs: dict[str, list[dict]] = {mode: [] for mode in MODES}
     for r in range(repeats):
-        for n in (1, 2):
-            print(f"{name}: {n} process{'es' if n > 1 else ''} ({r + 1}/{repeats}) ...", flush=True)
-            runs[n].append(train(args, work / f"{name}_{n}_{r}", n))
-    med = {n: statistics.median([x for run in rs for x in run["iteration_ms"][warmup:]]) for n, rs in runs.items()}
+        for mode, (n, threads) in MODES.items():
+            print(f"{name}: {n} process{'es' if n > 1 else ''}, {threads} thread{'s' if threads > 1 else ''} "
+                  f"({r + 1}/{repeats}) ...", flush=True)
+            runs[mode].append(train(args, work / f"{name}_{mode}_{r}", n, threads))
+    med = {m: statistics.median([x for run in rs for x in run["iteration_ms"][warmup:]]) for m, rs in runs.items()}
+    transitions = runs["1"][0]["transitions_per_iteration"]
     numel, B = sizes_of(args)
+
+    def entry(mode: str) -> dict:
+        rs = runs[mode]
+        return {"median_iteration_ms": round(med[mode], 2), "iterations_per_s": round(1000 / med[mode], 3),
+                "transitions_per_s": round(transitions * 1000 / med[mode]),
+                "run_medians_ms": [round(statistics.median(run["iteration_ms"][warmup:]), 2) for run in rs],
+                "iteration_ms": [[round(x, 2) for x in run["iteration_ms"]] for run in rs],
+                "command_wall_s": [run["command_wall_s"] for run in rs],
+                "same_transitions": all(run["transitions_per_iteration"] == transitions for run in rs)}
+
     row = {
         "overrides": args,
         "iterations": iterations,
         "warmup": warmup,
         "repeats": repeats,
         "meta_batch_size": B,
-        "processes": {str(n): {"median_iteration_ms": round(med[n], 2),
-                               "iterations_per_s": round(1000 / med[n], 3),
-                               "run_medians_ms": [round(statistics.median(run["iteration_ms"][warmup:]), 2)
-                                                  for run in rs],
-                               "iteration_ms": [[round(x, 2) for x in run["iteration_ms"]] for run in rs],
-                               "command_wall_s": [run["command_wall_s"] for run in rs]} for n, rs in runs.items()},
-        "speedup": round(med[1] / med[2], 3),
-        "same_w": all(same_w(work / f"{name}_1_0", work / f"{name}_{n}_{r}") for n in runs for r in range(repeats)),
+        "transitions_per_iteration": transitions,
+        "processes": {mode: entry(mode) for mode in ("1", "2")},
+        # one process, two torch threads: the other way to use both cores (its floats may differ from one
+        # thread's where a kernel splits a reduction between the threads, so its w is compared, not required)
+        "two_threads": entry("1x2"),
+        "speedup": round(med["1"] / med["2"], 3),
+        "speedup_two_threads": round(med["1"] / med["1x2"], 3),
+        "same_w": all(same_w(work / f"{name}_1_0", work / f"{name}_{m}_{r}") for m in ("1", "2")
+                      for r in range(repeats)),
+        "same_w_two_threads": all(same_w(work / f"{name}_1_0", work / f"{name}_1x2_{r}") for r in range(repeats)),
         "theta_numel": numel,
         "allreduce_bytes_per_iteration": 8 * numel,
     }
@@ -191,7 +220,7 @@ def measure(name: str, args: list[str], iterations: int, warmup: int, repeats: i
 #: the collectives of one MEMRL iteration (TaskShard: the meta-direction, the adaptation metrics, the trainer's
 #: metrics), and the process counts of the projection
 COLLECTIVES = 3
-PROJECT_TO = {"grid": [1, 2, 8, 64], "cheetah_vel": [1, 2, 5, 10]}
+PROJECT_TO = {"grid": [1, 2, 8, 64], "cheetah_vel": [1, 2, 5, 10], "point_nav": [1, 2, 4, 20]}
 
 
 def project(report: dict) -> dict:
@@ -223,22 +252,26 @@ def project(report: dict) -> dict:
 
 
 def table(report: dict) -> str:
-    lines = ["| setting | processes | median iteration (ms) | iterations/s | speed-up | same w | all-reduce of θ |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| setting | processes × threads | median iteration (ms) | iterations/s | transitions/s | speed-up | same w | "
+             "all-reduce of θ |", "|---|---|---|---|---|---|---|---|"]
     for name, row in report["settings"].items():
-        for n, p in row["processes"].items():
-            extra = (f"{row['speedup']:.2f}×" + (f" (target {row['target_speedup']}×)" if "target_speedup" in row
-                                                  else ""), str(row["same_w"]),
-                     f"{row['theta_numel']} numbers, {row['allreduce_bytes_per_iteration'] / 1024:.0f} KiB, "
-                     f"{row['allreduce_ms']:.3f} ms") if n == "2" else ("", "", "")
-            lines.append(f"| {name} | {n} | {p['median_iteration_ms']:.1f} | {p['iterations_per_s']:.2f} | "
-                         f"{' | '.join(extra)} |")
+        for label, p, speedup, same in (("1 × 1", row["processes"]["1"], None, None),
+                                        ("2 × 1", row["processes"]["2"], row["speedup"], row["same_w"]),
+                                        ("1 × 2", row["two_threads"], row["speedup_two_threads"],
+                                         row["same_w_two_threads"])):
+            target = f" (target {row['target_speedup']}×)" if "target_speedup" in row and label == "2 × 1" else ""
+            reduce = (f"{row['theta_numel']} numbers, {row['allreduce_bytes_per_iteration'] / 1024:.0f} KiB, "
+                      f"{row['allreduce_ms']:.3f} ms") if label == "2 × 1" else ""
+            lines.append(f"| {name} | {label} | {p['median_iteration_ms']:.1f} | {p['iterations_per_s']:.2f} | "
+                         f"{p['transitions_per_s'] / 1e6:.3f}M | "
+                         f"{'' if speedup is None else f'{speedup:.2f}×{target}'} | "
+                         f"{'' if same is None else same} | {reduce} |")
     return "\n".join(lines)
 
 
 def markdown(report: dict) -> str:
     return "\n".join([
-        "# Task-parallel scaling: 1 against 2 processes",
+        "# Task-parallel scaling: 1 against 2 processes, and 2 threads in one process",
         "",
         f"Command: `{report['command']}` (commit {report['commit']}, {report['machine']}, torch "
         f"{report['torch']}, one torch thread per process).",
@@ -247,9 +280,9 @@ def markdown(report: dict) -> str:
         "",
         "Median of rank 0's `time/iter_ms` over the iterations after the first "
         f"{next(iter(report['settings'].values()))['warmup']} of each run, pooled over "
-        f"{next(iter(report['settings'].values()))['repeats']} runs per process count (1 and 2 processes "
-        "alternating); speed-up = ratio of the medians measured in the same "
-        "run. \"same w\": every run's final meta-parameters are bit-identical. The all-reduce column is one "
+        f"{next(iter(report['settings'].values()))['repeats']} runs per way of running (1 process, 2 processes, 1 "
+        "process with 2 threads, in turn); speed-up = the 1 × 1 median over this row's, measured in the same run. "
+        "\"same w\": the runs' final meta-parameters are bit-identical to 1 × 1's. The all-reduce column is one "
         "all-reduce of θ in float64 between 2 gloo processes here. Overrides of each setting are in `scaling.json`.",
         "",
         "All-reduce of n float64 numbers between 2 gloo processes on this machine (median of 50):",
@@ -277,9 +310,15 @@ def main(argv=None) -> dict:
     p.add_argument("--quick", action="store_true", help="the grid at B = 4, D = 5, 4 iterations (seconds)")
     p.add_argument("--out", default=None, help="output folder (default benchmarks/results; --quick: a temp folder)")
     p.add_argument("--settings", nargs="*", default=None, help=f"a subset of {list(SETTINGS)}")
-    p.add_argument("--repeats", type=int, default=None, help="pairs of runs (1 then 2 processes); default 2, --quick 1")
+    p.add_argument("--repeats", type=int, default=None,
+                   help="rounds of runs (1 process, 2 processes, 2 threads); default 2, --quick 1")
     args = p.parse_args(argv)
+    unknown = set(args.settings or ()) - set(SETTINGS)
+    if unknown:
+        p.error(f"unknown setting(s) {sorted(unknown)}: choose from {list(SETTINGS)}")
     settings = QUICK if args.quick else {k: SETTINGS[k] for k in (args.settings or SETTINGS)}
+    stem = "scaling" if args.quick or not args.settings or set(args.settings) == set(SETTINGS) else \
+        "scaling_" + "_".join(settings)
     iterations, warmup = (4, 1) if args.quick else (12, 2)
     repeats = args.repeats or (1 if args.quick else 2)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp()) if args.quick else ROOT / "benchmarks" / "results"
@@ -288,6 +327,7 @@ def main(argv=None) -> dict:
 
     report = {
         "command": "python benchmarks/scaling.py" + (" --quick" if args.quick else "") +
+                   (f" --settings {' '.join(args.settings)}" if args.settings else "") +
                    (f" --repeats {args.repeats}" if args.repeats else ""),
         "commit": _commit(),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
@@ -308,9 +348,9 @@ def main(argv=None) -> dict:
     print(table(report))
     from memrl_trl.rundir import compact_json
 
-    (out / "scaling.json").write_text(compact_json(report) + "\n")
-    (out / "scaling.md").write_text(markdown(report))
-    print(f"wrote {out / 'scaling.json'} and {out / 'scaling.md'}")
+    (out / f"{stem}.json").write_text(compact_json(report) + "\n")
+    (out / f"{stem}.md").write_text(markdown(report))
+    print(f"wrote {out / f'{stem}.json'} and {out / f'{stem}.md'}")
     return report
 
 
