@@ -18,6 +18,16 @@ w ← w + α·mean_i λ(θ̃_i - w).
 It computes the same floating-point operations as the project's pipeline with the direct sampler, so from the
 same seed and tasks it reaches the same w (``tests/benchmarks/test_point_nav.py``).
 
+Two variants measure what the pipeline could gain (``benchmarks/point_nav.py``'s ``pure-torch variants`` rows; the
+pipeline does neither):
+
+* ``reuse_rollout_mean=True``: the rollout records the graph of each step's μ_θ(s_h), and the estimator uses those
+  means instead of a second forward pass over all H·B·D states (one backward through H small graphs instead of one
+  large one). The same numbers as the default where the per-step and the batched GEMMs round alike.
+* ``activation="sigmoid"``: the hidden activation as 2σ(2x) - 1, which equals tanh x up to rounding (within about
+  2 float32 ulps of 1 in absolute error), computed by a faster kernel than ``torch.tanh`` on some CPUs. Its floats
+  differ from tanh's, so its w differs from the project's in the last digits.
+
 Parameters are lists ``[W1, b1, W2, b2, W3, b3, log_std]`` (weights ``[out, in]``, or ``[B, out, in]`` per task;
 :func:`point_policy_params`).
 """
@@ -69,13 +79,17 @@ class PureTorchPointMEMRL:
 
     def __init__(self, w: Sequence[torch.Tensor], goals: torch.Tensor, D: int, H: int = 100, K: int = 2,
                  beta: float = 0.05, lam: float = 1.0, alpha: float = 0.5, gamma: float = 0.99,
-                 max_action: float = 0.1, obs_scale: float = 1.0, min_std: float = 1e-6):
+                 max_action: float = 0.1, obs_scale: float = 1.0, min_std: float = 1e-6,
+                 reuse_rollout_mean: bool = False, activation: str = "tanh"):
+        if activation not in ("tanh", "sigmoid"):
+            raise ValueError(f"activation must be 'tanh' or 'sigmoid' (2σ(2x) - 1); got {activation!r}")
         self.w = [p.detach().clone() for p in w]
         self.goals = goals.float()
         self.B, self.D, self.H, self.K = goals.shape[0], D, H, K
         self.beta, self.lam, self.alpha, self.gamma = beta, lam, alpha, gamma
         self.max_action, self.obs_scale = float(max_action), float(obs_scale)
         self.min_log_std = math.log(min_std) if min_std > 0 else None
+        self.reuse_rollout_mean, self.activation = reuse_rollout_mean, activation
 
     def std(self, theta: Sequence[torch.Tensor]) -> torch.Tensor:
         """σ ``[B, 2]`` = exp(max(log σ, log min_std))."""
@@ -92,36 +106,44 @@ class PureTorchPointMEMRL:
         for j in range(n):
             h = torch.baddbmm(theta[2 * j + 1].unsqueeze(1), h, theta[2 * j].transpose(1, 2))
             if j < n - 1:
-                h = torch.tanh(h)
+                h = torch.tanh(h) if self.activation == "tanh" else torch.sigmoid(2 * h).mul(2).sub(1)
         return h.view(*x.shape[:-1], h.shape[-1])
 
-    @torch.no_grad()
-    def rollout(self, theta: Sequence[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """One episode per (task, trajectory): observations ``[B, D, H, 2]``, actions ``[B, D, H, 2]``, rewards."""
+    def rollout(self, theta: Sequence[torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        """One episode per (task, trajectory): observations ``[B, D, H, 2]``, actions ``[B, D, H, 2]``, rewards,
+        and with ``reuse_rollout_mean`` the means μ_θ(s_h) ``[B, D, H, 2]`` with their graph (else ``None``)."""
         B, D = self.B, self.D
         obs = torch.zeros(B, D, 2, device=self.goals.device)
         goal = self.goals.unsqueeze(1)
-        std = self.std(theta).view(B, 1, -1)
-        all_obs, all_act, all_rew = [], [], []
+        with torch.no_grad():
+            std = self.std(theta).view(B, 1, -1)
+        all_obs, all_act, all_rew, all_loc = [], [], [], []
         for _ in range(self.H):
-            loc = self.mean(theta, obs)
-            a = torch.normal(loc, std.expand_as(loc))              # IndependentNormal.sample()'s draw
-            nxt = obs + a.clamp(-self.max_action, self.max_action)
-            all_obs.append(obs)
-            all_act.append(a)
-            all_rew.append(-torch.linalg.vector_norm(nxt - goal, dim=-1))
+            with torch.set_grad_enabled(self.reuse_rollout_mean):
+                loc = self.mean(theta, obs)
+            with torch.no_grad():
+                a = torch.normal(loc.detach(), std.expand_as(loc))     # IndependentNormal.sample()'s draw
+                nxt = obs + a.clamp(-self.max_action, self.max_action)
+                all_obs.append(obs)
+                all_act.append(a)
+                all_loc.append(loc)
+                all_rew.append(-torch.linalg.vector_norm(nxt - goal, dim=-1))
             obs = nxt
-        return torch.stack(all_obs, 2), torch.stack(all_act, 2), torch.stack(all_rew, 2)
+        locs = torch.stack(all_loc, 2) if self.reuse_rollout_mean else None
+        return torch.stack(all_obs, 2), torch.stack(all_act, 2), torch.stack(all_rew, 2), locs
 
-    def log_prob(self, theta: Sequence[torch.Tensor], obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """log π(a|s; θ) ``[B, D, H]``, the Normal log-density summed over the action dims."""
-        loc = self.mean(theta, obs)
+    def log_prob(self, theta: Sequence[torch.Tensor], obs: torch.Tensor, act: torch.Tensor,
+                 loc: torch.Tensor | None = None) -> torch.Tensor:
+        """log π(a|s; θ) ``[B, D, H]``, the Normal log-density summed over the action dims (``loc``: the rollout's
+        μ_θ(s), else computed here)."""
+        loc = self.mean(theta, obs) if loc is None else loc
         scale = self.std(theta).view(self.B, *([1] * (loc.dim() - 2)), -1).expand_as(loc)
         return (-((act - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI).sum(-1)
 
-    def inner_step(self, theta: list[torch.Tensor], w: list[torch.Tensor], obs, act, rew) -> None:
+    def inner_step(self, theta: list[torch.Tensor], w: list[torch.Tensor], obs, act, rew, loc=None) -> None:
         """θ ← θ + β[∇J̃(D; θ) - λ(θ - w)] for every task at once, in place (one backward pass)."""
-        surrogate = (self.log_prob(theta, obs, act) * _discounted_reward_to_go(rew, self.gamma)).sum(-1).mean(-1)
+        returns = _discounted_reward_to_go(rew, self.gamma)
+        surrogate = (self.log_prob(theta, obs, act, loc) * returns).sum(-1).mean(-1)
         grads = torch.autograd.grad(-surrogate.sum(), theta)                    # -∇J̃_i in task i's slice
         with torch.no_grad():
             for t, p, g in zip(theta, w, grads):

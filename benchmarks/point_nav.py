@@ -13,7 +13,10 @@ load of a shared machine hits every implementation alike):
   draws the same random numbers and reaches the same w; the floor the pipeline is held to;
 * ``torchrl/direct+linear-baseline+normalized`` — the project with ``baseline="linear"`` and
   ``normalize_advantages=True`` (the point_nav experiment preset's estimator), to show what the baseline fit
-  costs; it has no pure-torch counterpart.
+  costs; it has no pure-torch counterpart;
+* ``pure-torch/reuse-rollout-mean`` and ``pure-torch/tanh-as-sigmoid`` — what two changes the pipeline does not
+  make would buy, measured on the pure-torch loop: the estimator reusing the rollout's means (their graph kept)
+  instead of a second forward pass over all states, and tanh computed as 2σ(2x) - 1 (other floats).
 
 A ``sampling only`` block times one batch of the direct sampler against the pure-torch rollout, which separates
 the sampling from the gradient work. A ``whole train() loop`` row runs ``trainer.train`` on ``experiment=point_nav``
@@ -64,9 +67,13 @@ from memrl_trl.rundir import compact_json  # noqa: E402
 
 H, WIDTH, DEPTH = 100, 64, 2
 HYPER = dict(beta=1e-4, lam=1.0, alpha=0.1, gamma=0.99)   # small enough that w stays finite: no baseline
-IMPLS = ("torchrl/direct", "torchrl/collector", "pure-torch", "torchrl/direct+linear-baseline+normalized")
+#: the pure-torch loop's variants (``benchmarks/loops_point.py``): what each change would buy
+VARIANTS = {"pure-torch/reuse-rollout-mean": {"reuse_rollout_mean": True},
+            "pure-torch/tanh-as-sigmoid": {"activation": "sigmoid"}}
+IMPLS = ("torchrl/direct", "torchrl/collector", "pure-torch", "torchrl/direct+linear-baseline+normalized",
+         *VARIANTS)
 SAMPLING = ("torchrl/direct", "pure-torch")
-COLORS = dict(zip(IMPLS, ("tab:orange", "tab:blue", "tab:green", "tab:purple")))
+COLORS = dict(zip(IMPLS, ("tab:orange", "tab:blue", "tab:green", "tab:purple", "tab:olive", "tab:cyan")))
 TARGETS = {"transitions_per_s": 1.0e6, "vs_pure": 1.3}
 #: quoted, not measured by this script
 PYTORCH_MAML_RL = {"name": "pytorch-maml-rl (whole pipeline)", "transitions_per_s": 13_000,
@@ -112,9 +119,9 @@ def build(impl: str, B: int, D: int, K: int) -> Bench:
         w0 = algo.state_dict()
         return Bench(run=lambda: algo.step(sampler), close=sampler.close, reset=lambda: algo.load_state_dict(w0),
                      finite=lambda: _all_finite(algo.w.values(True, True)))
-    if impl == "pure-torch":
+    if impl == "pure-torch" or impl in VARIANTS:
         w0 = point_policy_params(actor)
-        loop = PureTorchPointMEMRL(w0, tasks["goal"], D=D, H=H, K=K, **HYPER)
+        loop = PureTorchPointMEMRL(w0, tasks["goal"], D=D, H=H, K=K, **HYPER, **VARIANTS.get(impl, {}))
 
         def reset():
             loop.w = [p.clone() for p in w0]
@@ -346,6 +353,10 @@ def notes(report: dict) -> list[str]:
         lin = res["torchrl/direct+linear-baseline+normalized"]["ms"] - direct["ms"]
         out.append(f"The linear baseline and advantage normalisation add {lin:.1f} ms per meta-iteration "
                    f"({lin / s['K']:.1f} ms per inner step) over torchrl/direct.")
+    for impl in VARIANTS:
+        if impl in res:
+            out.append(f"{impl} takes {res[impl]['ms'] / pure['ms']:.2f}× pure-torch's time "
+                       f"({res[impl]['ms']:.1f} against {pure['ms']:.1f} ms per meta-iteration).")
     goal = TARGETS["transitions_per_s"]
     if pure["transitions_per_s"] < goal:
         out.append(f"The pure-torch loop, which does only the algorithm's arithmetic, itself reaches "

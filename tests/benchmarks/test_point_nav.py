@@ -66,7 +66,8 @@ def test_pure_torch_rollout_follows_the_point_dynamics():
     actor = make_gaussian_policy(obs_dim=2, action_dim=2, hidden=16, init_std=0.5, seed=0)
     loop = PureTorchPointMEMRL(point_policy_params(actor), tasks["goal"], D=200, H=H, K=1, **HYPER)
     theta = [p.expand(B, *p.shape).clone() for p in loop.w]
-    obs, act, rew = loop.rollout(theta)
+    obs, act, rew, loc = loop.rollout(theta)
+    assert loc is None                                  # kept only with reuse_rollout_mean
     assert obs.shape == (B, 200, H, 2) and act.shape == (B, 200, H, 2) and rew.shape == (B, 200, H)
     assert torch.equal(obs[:, :, 0], torch.zeros(B, 200, 2))
     nxt = obs + act.clamp(-0.1, 0.1)
@@ -86,13 +87,51 @@ def test_pure_torch_log_prob_is_the_normal_density():
     torch.testing.assert_close(loop.log_prob(theta, obs, act), expected)
 
 
+@pytest.mark.parametrize("variant", [{"reuse_rollout_mean": True}, {"activation": "sigmoid"}],
+                         ids=["reuse-rollout-mean", "tanh-as-sigmoid"])
+def test_pure_torch_variants_adapt_as_the_plain_loop(variant):
+    """The benchmark's variants do the same algorithm: from the same draws their θ̃ and w match the plain loop's
+    up to rounding (the rollout's per-step GEMMs against one batched GEMM; 2σ(2x) - 1 against tanh x)."""
+    tasks = _tasks()
+    w0 = point_policy_params(make_gaussian_policy(obs_dim=2, action_dim=2, hidden=16, seed=0))
+    plain, other = (PureTorchPointMEMRL(w0, tasks["goal"], D=D, H=H, K=K, **HYPER, **v) for v in ({}, variant))
+    torch.manual_seed(1)
+    theta = plain.step()
+    torch.manual_seed(1)
+    theta_other = other.step()
+    for a, b, w in zip(theta, theta_other, w0):
+        assert not torch.equal(a[0], w)                                     # θ moved from w
+        torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6)
+    for a, b in zip(plain.w, other.w):
+        torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6)
+    theta = [p.expand(B, *p.shape).clone().requires_grad_(True) for p in w0]
+    loc = other.rollout(theta)[3]
+    assert (loc is not None and loc.grad_fn is not None) == bool(variant.get("reuse_rollout_mean"))
+
+
+def test_pure_torch_sigmoid_activation_is_tanh_up_to_rounding():
+    tasks = _tasks()
+    w0 = point_policy_params(make_gaussian_policy(obs_dim=2, action_dim=2, hidden=16, seed=0))
+    tanh, sig = (PureTorchPointMEMRL(w0, tasks["goal"], D=D, H=H, K=1, activation=a, **HYPER)
+                 for a in ("tanh", "sigmoid"))
+    x = torch.linspace(-12, 12, 10001)
+    err = (torch.sigmoid(2 * x).mul(2).sub(1) - torch.tanh(x)).abs().max()
+    assert err <= 2 * torch.finfo(torch.float32).eps                          # within 2 ulps of 1, absolute
+    theta = [p.expand(B, *p.shape).clone() for p in w0]
+    obs = torch.randn(B, D, H, 2) * 3
+    torch.testing.assert_close(sig.mean(theta, obs), tanh.mean(theta, obs), rtol=0, atol=1e-5)
+    with pytest.raises(ValueError, match="activation must be 'tanh' or 'sigmoid'"):
+        PureTorchPointMEMRL(w0, tasks["goal"], D=D, H=H, K=1, activation="relu", **HYPER)
+
+
 def test_quick_point_nav_benchmark_writes_json_png_and_markdown(tmp_path):
     stdout, report = run_quick_benchmark("point_nav", tmp_path)
     assert "| work | implementation |" in stdout and "pytorch-maml-rl" in stdout
     assert {"machine", "setting", "command", "results", "sampling", "ratios", "targets", "floor", "quoted"} <= set(
         report) and report["quick"]
     assert set(report["results"]) == {"torchrl/direct", "torchrl/collector", "pure-torch",
-                                      "torchrl/direct+linear-baseline+normalized"}
+                                      "torchrl/direct+linear-baseline+normalized", "pure-torch/reuse-rollout-mean",
+                                      "pure-torch/tanh-as-sigmoid"}
     assert set(report["sampling"]) == {"torchrl/direct", "pure-torch"}
     s = report["setting"]
     assert s["H"] == 100 and s["K"] == 2 and s["transitions_per_iteration"] == s["K"] * s["B"] * s["D"] * s["H"]
