@@ -4,8 +4,8 @@ in one process, and the all-reduce cost.
 Each setting is trained from the same seed, as a user would run it: ``python train.py ...`` (1 process) and
 ``torchrun --standalone --nproc_per_node=2 train.py ...`` (2 processes, gloo), alternating 1, 2, 1, 2, ...
 (``--repeats`` rounds, so that the load of a shared machine hits both alike); each round also runs one process with
-two torch threads (``python train.py ... num_threads=2``, ``OMP_NUM_THREADS=2``), the other way to use both cores. The timing of
-an iteration is the trainer's own ``time/iter_ms`` metric, logged by rank 0: from drawing the meta-batch to the
+two torch threads (``python train.py ... num_threads=2``, ``OMP_NUM_THREADS=2``), the other way to use both cores.
+The timing of an iteration is the trainer's own ``time/iter_ms`` metric, logged by rank 0: from drawing the meta-batch to the
 training metrics, i.e. the sampling, the inner solves, the all-reduce of the meta-direction and rank 0's wait for
 the slowest process (the t = 0 and final evaluations, on rank 0 alone, are outside it). The first
 ``--warmup`` iterations of each run are dropped; the median over the rest of all runs of a process count is the
@@ -252,8 +252,8 @@ def project(report: dict) -> dict:
 
 
 def table(report: dict) -> str:
-    lines = ["| setting | processes × threads | median iteration (ms) | iterations/s | transitions/s | speed-up | same w | "
-             "all-reduce of θ |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| setting | processes × threads | median iteration (ms) | iterations/s | transitions/s | speed-up | "
+             "same w | all-reduce of θ |", "|---|---|---|---|---|---|---|---|"]
     for name, row in report["settings"].items():
         for label, p, speedup, same in (("1 × 1", row["processes"]["1"], None, None),
                                         ("2 × 1", row["processes"]["2"], row["speedup"], row["same_w"]),
