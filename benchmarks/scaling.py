@@ -6,11 +6,11 @@ Each setting is trained from the same seed, as a user would run it: ``python tra
 (``--repeats`` rounds, so that the load of a shared machine hits both alike); each round also runs one process with
 two torch threads (``python train.py ... num_threads=2``, ``OMP_NUM_THREADS=2``), the other way to use both cores.
 The timing of an iteration is the trainer's own ``time/iter_ms`` metric, logged by rank 0: from drawing the
-meta-batch to the training metrics, i.e. the sampling, the inner solves, the all-reduce of the meta-direction and rank 0's wait for
-the slowest process (the t = 0 and final evaluations, on rank 0 alone, are outside it). The first
-``--warmup`` iterations of each run are dropped; the median over the rest of all runs of a process count is the
-headline, and the speed-up is the ratio of the two medians. All runs end with the same w (checked here, as
-``tests/test_distributed.py`` does).
+meta-batch to the training metrics, i.e. the sampling, the inner solves, the all-reduce of the meta-direction and
+rank 0's wait for the slowest process (the t = 0 and final evaluations, on rank 0 alone, are outside it). The first
+``--warmup`` iterations of each run are dropped; the median over the rest of all runs of a way of running is the
+headline, and each speed-up is the ratio of two medians. The 1- and 2-process runs end with the same w (checked
+here, as ``tests/test_distributed.py`` does); the 2-thread runs' w is compared and reported.
 
 Settings:
 
