@@ -274,7 +274,7 @@ def markdown(report: dict) -> str:
         "# Task-parallel scaling: 1 against 2 processes, and 2 threads in one process",
         "",
         f"Command: `{report['command']}` (commit {report['commit']}, {report['machine']}, torch "
-        f"{report['torch']}, one torch thread per process).",
+        f"{report['torch']}, one torch thread per process, two in the 1 × 2 rows).",
         "",
         table(report),
         "",
