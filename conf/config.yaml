@@ -38,6 +38,9 @@ transitions: null          # or a budget of sampled training transitions (with i
                            # transitions // (batches per iteration x B x D x H), so every algorithm samples as much
 eval_interval: 10          # evaluation on the evaluation tasks every N iterations (and at t = 0 and T)
 checkpoint_interval: 10    # checkpoints/last.pt every N iterations (and after t = 0, at the end, on SIGINT/SIGTERM)
+adapted_return_interval: 1 # train/adapted_return every N iterations (and at T): a batch at θ̃ sampled for that metric
+                           # alone, when the algorithm samples none (MAML-TRPO's own is logged every iteration);
+                           # its draws have streams of their own, so N changes no training batch and no w
 resume: true               # a run dir that holds a checkpoint continues from it; false (or no checkpoint) starts
                            # afresh and moves an earlier run's outputs to previous/<time>/
 on_nonfinite: stop         # a NaN/Inf in w, θ̃, a gradient or a loss: stop (exit code 3; the checkpoint keeps the

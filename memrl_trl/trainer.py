@@ -188,6 +188,7 @@ def _train(cfg: DictConfig, out: Path, signals: Signals, on_start: Callable[[Pat
         logger = build_logger(cfg, out, resume_step=None if state is None else run.iteration) if writer else None
         pool = p.tasks.train_tasks          # a finite pool of training tasks (per-task logs), or None
         per_task = pool is not None and len(pool) <= MAX_PER_TASK_LOGS
+        post_interval = int(cfg.get("adapted_return_interval", 1))     # absent from configs saved before it
         if state is None and writer:
             log_hparams(logger, cfg)
             log_evaluation(logger, evaluator, run.evaluate())
@@ -222,9 +223,11 @@ def _train(cfg: DictConfig, out: Path, signals: Signals, on_start: Callable[[Pat
                 signals.check()
                 p.train_streams.begin(t, PHASES["post"])
                 batch = step.post_batch
-                if batch is None:           # a diagnostic batch at θ̃, not counted in the training transitions
+                if batch is None and (t % post_interval == 0 or t == cfg.iterations):
+                    # a diagnostic batch at θ̃, not counted in the training transitions; its own streams (the
+                    # "post" phase), so sampling it or not changes no draw of the training batches
                     batch = p.train_sampler.sample(step.adaptation.theta)
-                post = sampled_return(batch, cfg.gamma)
+                post = None if batch is None else sampled_return(batch, cfg.gamma)
                 check_step(step, algo.w.data, post, p.hints.inner, p.hints.meta)
                 signals.check()
             except NonFiniteError as err:
@@ -246,19 +249,21 @@ def _train(cfg: DictConfig, out: Path, signals: Signals, on_start: Callable[[Pat
                 run.transitions += sampled
                 pre = step.adaptation.history["return"][0]
                 metrics = dict(step.metrics)          # means over the whole meta-batch, as the two below
-                metrics.update(shard.scalar_means({
-                    "train/adapted_return": post,
-                    "train/adapted_undiscounted_return": sampled_return(batch, cfg.gamma, discounted=False)}))
-                if per_task:
-                    pre, post = shard.gather(torch.stack([pre, post], 1)).unbind(1)
+                if post is not None:
+                    metrics.update(shard.scalar_means({
+                        "train/adapted_return": post,
+                        "train/adapted_undiscounted_return": sampled_return(batch, cfg.gamma, discounted=False)}))
+                if per_task:        # [B, 2]: pre, post (pre twice on an iteration without the batch at θ̃)
+                    per_task_returns = shard.gather(torch.stack([pre, pre if post is None else post], 1)).tolist()
                 metrics["time/iter_ms"] = 1000 * (time.perf_counter() - t0)
                 if logger is not None:
                     logger.log_metrics(metrics, step=t)
                     if per_task:
-                        for i, (r0, r1) in enumerate(zip(pre.tolist(), post.tolist())):
+                        for i, (r0, r1) in enumerate(per_task_returns):
                             j = task_index(tasks[i], pool)
                             logger.log_scalar(f"train/task_{j}/pre_adaptation_return", r0, step=t)
-                            logger.log_scalar(f"train/task_{j}/adapted_return", r1, step=t)
+                            if post is not None:
+                                logger.log_scalar(f"train/task_{j}/adapted_return", r1, step=t)
             in_step = False         # evaluate and checkpoint
             if t % cfg.eval_interval == 0 or t == cfg.iterations:
                 if writer:

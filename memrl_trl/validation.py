@@ -90,7 +90,7 @@ def check_run_config(cfg: DictConfig) -> None:
     """Refuse a run config with a value out of range, naming the key; returns None when the config is usable.
 
     Checked: exactly one of ``iterations`` and ``transitions`` set (an integer >= 1; ``transitions`` needs an env
-    with ``num_trajectories`` and ``horizon``), ``eval_interval``, ``checkpoint_interval`` (integers >= 1),
+    with ``num_trajectories`` and ``horizon``), ``eval_interval``, ``checkpoint_interval``, ``adapted_return_interval`` (integers >= 1),
     ``seed`` (an integer in [0, 2^31 - 1]), ``gamma`` (in (0, 1]), ``num_threads`` (null or an integer >= 1),
     ``dist_timeout`` (a number of seconds > 0),
     ``device`` and ``env.device`` (cpu, cuda, cuda:<i>), ``resume``, ``progress``, ``exact`` (booleans),
@@ -113,6 +113,8 @@ def check_run_config(cfg: DictConfig) -> None:
         raise ConfigError(str(err)) from None
     for key in ("eval_interval", "checkpoint_interval"):
         _integer(key, cfg.get(key), 1)
+    if "adapted_return_interval" in cfg:     # absent from configs saved before it
+        _integer("adapted_return_interval", cfg.adapted_return_interval, 1)
     _integer("seed", cfg.get("seed"), 0, MAX_SEED)
     iterations, transitions = cfg.get("iterations"), cfg.get("transitions")
     if (iterations is None) == (transitions is None):
@@ -281,10 +283,11 @@ def describe_nonfinite(obj, batch_dims: int = 0, limit: int = 3) -> str:
     return "; ".join(found[:limit]) + more
 
 
-def check_step(step, w, post: torch.Tensor, inner_hint: str, meta_hint: str) -> None:
+def check_step(step, w, post: torch.Tensor | None, inner_hint: str, meta_hint: str) -> None:
     """Raise NonFiniteError when a meta-step (a :class:`~memrl_trl.meta.base.MetaStep`) left a NaN or Inf in θ̃, the
-    meta-gradient, w, a metric or ``post`` (the adapted policies' sampled returns), naming the quantity and the
-    likely cause: ``inner_hint`` or ``meta_hint``, the step size to lower."""
+    meta-gradient, w, a metric or ``post`` (the adapted policies' sampled returns; ``None`` on an iteration that
+    sampled no batch at θ̃), naming the quantity and the likely cause: ``inner_hint`` or ``meta_hint``, the step
+    size to lower."""
     quantities = [("θ̃ (the adapted parameters)", step.adaptation.theta, inner_hint),
                   ("the meta-gradient", step.meta_gradient, meta_hint),
                   ("w (the meta-parameters)", w, meta_hint)]
@@ -295,7 +298,7 @@ def check_step(step, w, post: torch.Tensor, inner_hint: str, meta_hint: str) -> 
     for key, value in step.metrics.items():
         if isinstance(value, float) and not math.isfinite(value):
             raise NonFiniteError(f"the metric {key} (a loss or a norm) is {value}. Likely cause: {inner_hint}.")
-    if not bool(torch.isfinite(post).all()):
+    if post is not None and not bool(torch.isfinite(post).all()):
         raise NonFiniteError(f"the adapted policies' sampled returns are not finite. Likely cause: {inner_hint}.")
 
 

@@ -139,6 +139,9 @@ def test_resume_after_interrupt_equals_uninterrupted(tmp_path, monkeypatch, fami
     assert (w_full == w_resumed).all()
     assert _summary_without_time(full) == _summary_without_time(resumed)
     rows = (tmp_path / "resumed" / "metrics" / "scalars" / "train" / "adapted_return.csv").read_text().splitlines()
+    every = compose_cfg(overrides).adapted_return_interval            # point_nav's preset: every 10th and at T
+    assert [int(r.split(",")[0]) for r in rows] == [t for t in range(1, 6) if t % every == 0 or t == 5]
+    rows = (tmp_path / "resumed" / "metrics" / "scalars" / "time" / "iter_ms.csv").read_text().splitlines()
     assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3, 4, 5]     # nothing logged twice
 
 

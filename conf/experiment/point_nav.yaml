@@ -24,6 +24,8 @@ gamma: 0.99
 iterations: null           # set by the budget (a fixed count: iterations=N transitions=null)
 transitions: 6800000       # the peers' budget: iterations = 6.8M / (batches per iteration x 20 x 20 x 100)
 eval_interval: 20
+adapted_return_interval: 10  # the batch at θ̃ behind train/adapted_return every 10th iteration: every iteration it
+                             # would be a third of MEMRL's sampling (K = 2 training batches); w is the same either way
 sampler_backend: direct    # the Collector's batches (bit-identical, tested), without its per-step cost
 env:
   goal_tolerance: 0.01     # pytorch-maml-rl's end of an episode at the goal
