@@ -90,9 +90,9 @@ def check_run_config(cfg: DictConfig) -> None:
     """Refuse a run config with a value out of range, naming the key; returns None when the config is usable.
 
     Checked: exactly one of ``iterations`` and ``transitions`` set (an integer >= 1; ``transitions`` needs an env
-    with ``num_trajectories`` and ``horizon``), ``eval_interval``, ``checkpoint_interval``, ``adapted_return_interval`` (integers >= 1),
-    ``seed`` (an integer in [0, 2^31 - 1]), ``gamma`` (in (0, 1]), ``num_threads`` (null or an integer >= 1),
-    ``dist_timeout`` (a number of seconds > 0),
+    with ``num_trajectories`` and ``horizon``), ``eval_interval``, ``checkpoint_interval``,
+    ``adapted_return_interval`` (integers >= 1), ``seed`` (an integer in [0, 2^31 - 1]), ``gamma`` (in (0, 1]),
+    ``num_threads`` (null or an integer >= 1), ``dist_timeout`` (a number of seconds > 0),
     ``device`` and ``env.device`` (cpu, cuda, cuda:<i>), ``resume``, ``progress``, ``exact`` (booleans),
     ``on_nonfinite`` (stop or skip), ``trust_targets`` (a list of dotted names), ``algo.meta_batch_size`` (an
     integer >= 1), ``inner.steps`` (an integer >= 1), ``inner.beta`` (finite, > 0, at most :data:`MAX_STEP_SIZE`,
