@@ -217,6 +217,7 @@ def _train(cfg: DictConfig, out: Path, signals: Signals, on_start: Callable[[Pat
                 p.train_sampler.set_tasks(shard.take(tasks))
                 p.train_streams.begin(t, PHASES["step"])
                 before = p.train_trajectories.transitions
+                algo.begin_iteration(t, cfg.iterations)
                 step = algo.step(p.train_sampler)
                 # every process draws the same number of batches of its share: scaled to the whole meta-batch
                 sampled = (p.train_trajectories.transitions - before) // shard.size * shard.total

@@ -174,6 +174,10 @@ def test_plain_step_is_tuned_with_algorithm_1s_step_8_as_written_on_every_goal_a
     tuned, plain = OmegaConf.to_container(raw("experiment=tuned")), OmegaConf.to_container(raw("experiment=plain_step"))
     assert plain["algo"].pop("meta_optimizer") is None and tuned["algo"].pop("meta_optimizer") is not None
     assert plain["algo"].pop("alpha") * plain["algo"]["lam"] == 0.5
+    assert plain["algo"].pop("alpha_final") * plain["algo"]["lam"] == 0.05      # a decay over the last third
+    assert plain["algo"].pop("alpha_decay_start") == 0.667
+    assert tuned["algo"].pop("alpha_final") is None and tuned["algo"].pop("alpha_decay_start") == 0.0
+    assert (plain.pop("iterations"), tuned.pop("iterations")) == (300, 200)
     tuned["algo"].pop("alpha")
     # every goal in every meta-batch (the paper's grid has 3): step 8's pull toward the batch's mean θ̃ spans them all
     assert plain["algo"].pop("meta_batch_size") == len(plain["tasks"]["goal"]) == 3

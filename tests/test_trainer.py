@@ -106,6 +106,9 @@ RESUME_FAMILIES = {
     "grid": [*TINY, "iterations=5", "checkpoint_interval=2", "inner=adam", "inner.steps=2",
              "+algo.meta_optimizer._target_=torch.optim.Adam", "+algo.meta_optimizer._partial_=true"],
     "point_nav": POINT_TINY,
+    # step 8 with a decaying α: α_t is a function of (t, T), so a resumed run takes the same steps
+    "grid_alpha_schedule": [*TINY, "iterations=5", "checkpoint_interval=2", "algo.alpha_final=0.02",
+                            "algo.alpha_decay_start=0.2"],
     "cheetah_vel": ["experiment=cheetah_vel", "transitions=null", "tasks.num_eval_tasks=2", *MUJOCO_TINY],
     "ant_dir": ["env=ant_dir", "tasks=direction", "policy=gaussian_mlp", "evaluator=sampled",
                 "sampler_backend=collector", "+env.healthy_z_range=[0.2,0.75]",
@@ -143,6 +146,10 @@ def test_resume_after_interrupt_equals_uninterrupted(tmp_path, monkeypatch, fami
     assert [int(r.split(",")[0]) for r in rows] == [t for t in range(1, 6) if t % every == 0 or t == 5]
     rows = (tmp_path / "resumed" / "metrics" / "scalars" / "time" / "iter_ms.csv").read_text().splitlines()
     assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3, 4, 5]     # nothing logged twice
+    if family == "grid_alpha_schedule":        # α_t = 0.1 up to t/T = 0.2, then linear to 0.02 at T = 5
+        rows = (tmp_path / "resumed" / "metrics" / "scalars" / "train" / "alpha.csv").read_text().splitlines()
+        alphas = [float(r.split(",")[1]) for r in rows]
+        assert alphas == pytest.approx([0.1, 0.08, 0.06, 0.04, 0.02])
 
 
 @pytest.mark.parametrize("override, match", [

@@ -107,6 +107,10 @@ class MetaAlgorithm:
     def step(self, sampler) -> MetaStep:
         raise NotImplementedError
 
+    def begin_iteration(self, t: int, iterations: int) -> None:
+        """Called by the trainer before step ``t`` of ``iterations`` (t = 1, ..., T): a no-op unless the algorithm
+        schedules its step size (:class:`~memrl_trl.meta.MEMRL`'s ``alpha_final``)."""
+
     def init_meta_optimizer(self, meta_optimizer: Callable[..., torch.optim.Optimizer] | None) -> None:
         """Build ``meta_optimizer(params of w, lr=α)`` (``None``: the plain step). Call once w and α exist."""
         if meta_optimizer is not None:

@@ -6,7 +6,10 @@ At every iteration t, for a batch of B tasks i ~ p:
 where λ(θ̃_i - w) estimates ∇V_i(w), the gradient of the Moreau envelope V_i. The meta-gradient is first
 order: nothing from the inner steps is kept for the outer update, so memory does not grow with K.
 With ``meta_optimizer`` set, -mean_i λ(θ̃_i - w) is handed to that optimizer as w's gradient instead
-(SGD with lr α is step 8 exactly). Step 8 is the meta-step every algorithm shares,
+(SGD with lr α is step 8 exactly). With ``alpha_final`` set, α is a schedule α_t (:meth:`MEMRL.alpha_at`): constant
+up to a fraction ``alpha_decay_start`` of the T iterations, then linear down to ``alpha_final`` at t = T. The paper
+keeps α fixed (Theorem 1 takes α = 1/(2√T)); a step 8 of αλ = 0.5 moves w halfway to the batch's mean θ̃ at every
+iteration, so a late decay averages the last iterates instead of keeping the last one's noise. Step 8 is the meta-step every algorithm shares,
 :meth:`~memrl_trl.meta.MetaAlgorithm.apply_direction`, along the direction mean_i λ(θ̃_i - w).
 
 Step 6's objective is :class:`~memrl_trl.objectives.MoreauProximalLoss`, read through the objective source
@@ -46,25 +49,53 @@ class MEMRL(MetaAlgorithm):
             ``(params, lr=alpha)`` that receives -mean_i λ(θ̃_i - w) as the gradient of w.
         shard: this process's share of each meta-batch (:class:`~memrl_trl.distributed.TaskShard`; ``None``:
             all B tasks, one process).
+        alpha_final: ``None`` for a constant α, or α at t = T, > 0 with α_final·λ ≤ 1 (:meth:`alpha_at`).
+        alpha_decay_start: the fraction of the T iterations, in [0, 1), after which α decays linearly.
     """
 
     name = "memrl"
 
     def __init__(self, policy, inner: ProximalAscent, lam: float = 2.0, alpha: float = 0.1,
                  meta_batch_size: int = 2, estimator: Estimator | None = None,
-                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, shard: TaskShard | None = None):
+                 meta_optimizer: Callable[..., torch.optim.Optimizer] | None = None, shard: TaskShard | None = None,
+                 alpha_final: float | None = None, alpha_decay_start: float = 0.0):
         super().__init__(policy, meta_batch_size, shard)
-        if not alpha > 0:
-            raise ValueError(f"algo.alpha (the meta step size α) must be > 0; got {alpha!r}.")
-        if lam > 0 and alpha * lam > 1:
-            raise ValueError(
-                f"algo.alpha * algo.lam must be <= 1 so that step 8, w <- (1 - αλ)w + αλ·mean θ̃, is an "
-                f"average; got α={alpha}, λ={lam} (αλ={alpha * lam:g}). Lower algo.alpha to at most {1 / lam:g}."
-            )
+        for key, value in (("alpha", alpha), ("alpha_final", alpha_final)):
+            if value is None:
+                continue
+            if not value > 0:
+                raise ValueError(f"algo.{key} (the meta step size α) must be > 0; got {value!r}.")
+            if lam > 0 and value * lam > 1:
+                raise ValueError(
+                    f"algo.{key} * algo.lam must be <= 1 so that step 8, w <- (1 - αλ)w + αλ·mean θ̃, is an "
+                    f"average; got α={value}, λ={lam} (αλ={value * lam:g}). Lower algo.{key} to at most {1 / lam:g}."
+                )
+        if not 0 <= alpha_decay_start < 1:
+            raise ValueError(f"algo.alpha_decay_start (the fraction of the iterations after which α decays) must "
+                             f"be in [0, 1); got {alpha_decay_start!r}.")
         self.estimator = Estimator() if estimator is None else estimator
         self.loss = self.estimator.moreau_loss(policy, lam)
         self.inner, self.lam, self.alpha = inner, float(lam), float(alpha)
+        self.alpha_start = float(alpha)
+        self.alpha_final = None if alpha_final is None else float(alpha_final)
+        self.alpha_decay_start = float(alpha_decay_start)
         self.init_meta_optimizer(meta_optimizer)
+
+    def alpha_at(self, t: int, iterations: int) -> float:
+        """α_t of step t of T: α up to t/T = ``alpha_decay_start``, then linear to ``alpha_final`` at t = T."""
+        if self.alpha_final is None:
+            return self.alpha_start
+        progress = (t / iterations - self.alpha_decay_start) / (1 - self.alpha_decay_start)
+        if progress <= 0:
+            return self.alpha_start
+        return self.alpha_start + (self.alpha_final - self.alpha_start) * min(progress, 1.0)
+
+    def begin_iteration(self, t: int, iterations: int) -> None:
+        """Set α to α_t (:meth:`alpha_at`), also as the meta-optimizer's learning rate."""
+        self.alpha = self.alpha_at(t, iterations)
+        if self.meta_optimizer is not None:
+            for group in self.meta_optimizer.param_groups:
+                group["lr"] = self.alpha
 
     @property
     def w(self) -> TensorDictBase:
@@ -92,4 +123,6 @@ class MEMRL(MetaAlgorithm):
         result = self.adapt(sampler)
         meta_grad = self.meta_update(result.theta)
         metrics = {**adaptation_metrics(result, self.shard), "train/meta_grad_norm": td_norm(meta_grad)}
+        if self.alpha_final is not None:
+            metrics["train/alpha"] = self.alpha
         return MetaStep(adaptation=result, meta_gradient=meta_grad, metrics=metrics)

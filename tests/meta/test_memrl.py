@@ -123,7 +123,38 @@ def test_state_dict_round_trip():
     ({"alpha": 0.0}, r"algo\.alpha .* must be > 0"),
     ({"lam": -1.0}, r"lam must be > 0"),
     ({"meta_batch_size": 0}, r"algo\.meta_batch_size \(B\) must be an integer >= 1"),
+    ({"alpha_final": 0.0}, r"algo\.alpha_final .* must be > 0"),
+    ({"alpha_final": 0.6, "lam": 2.0}, r"algo\.alpha_final \* algo\.lam must be <= 1"),
+    ({"alpha_final": 0.01, "alpha_decay_start": 1.0}, r"algo\.alpha_decay_start .* must be in \[0, 1\)"),
 ])
 def test_bad_meta_settings_are_rejected(kwargs, match):
     with pytest.raises(ValueError, match=match):
         _algo(**kwargs)
+
+
+def test_alpha_schedule_is_constant_then_linear_to_alpha_final():
+    """α_t = α while t/T ≤ s, then α + (α_T - α)(t/T - s)/(1 - s): α_T exactly at t = T."""
+    algo, _ = _algo(lam=2.0, alpha=0.25, alpha_final=0.025, alpha_decay_start=0.5)
+    T = 10
+    expected = [0.25] * 5 + [0.25 + (0.025 - 0.25) * (t / T - 0.5) / 0.5 for t in range(6, 11)]
+    assert [algo.alpha_at(t, T) for t in range(1, T + 1)] == pytest.approx(expected, rel=1e-12)
+    assert algo.alpha_at(T, T) == pytest.approx(0.025, rel=1e-12)
+    constant, _ = _algo(lam=2.0, alpha=0.25)
+    assert {constant.alpha_at(t, T) for t in range(1, T + 1)} == {0.25}
+
+
+@pytest.mark.parametrize("meta_optimizer", [None, torch.optim.SGD])
+def test_scheduled_meta_step_is_step_8_with_alpha_t(meta_optimizer):
+    """After begin_iteration(t, T) step 8 uses α_t: w ← (1 - α_t λ) w + α_t λ mean θ̃ (the SGD meta-optimizer's
+    learning rate follows it)."""
+    lam, B, T = 2.0, 3, 4
+    algo, _ = _algo(lam=lam, alpha=0.25, alpha_final=0.05, meta_optimizer=meta_optimizer)
+    for t in range(1, T + 1):
+        algo.begin_iteration(t, T)
+        alpha = algo.alpha_at(t, T)
+        assert algo.alpha == alpha and alpha == pytest.approx(0.25 + (0.05 - 0.25) * t / T)
+        w0 = algo.w.data.clone()
+        theta = _perturbed(w0, B)
+        algo.meta_update(theta)
+        for key, p in algo.w.items(True, True):
+            torch.testing.assert_close(p.data, (1 - alpha * lam) * w0[key] + alpha * lam * theta[key].mean(0))
