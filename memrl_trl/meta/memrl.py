@@ -9,8 +9,9 @@ With ``meta_optimizer`` set, -mean_i λ(θ̃_i - w) is handed to that optimizer 
 (SGD with lr α is step 8 exactly). With ``alpha_final`` set, α is a schedule α_t (:meth:`MEMRL.alpha_at`): constant
 up to a fraction ``alpha_decay_start`` of the T iterations, then linear down to ``alpha_final`` at t = T. The paper
 keeps α fixed (Theorem 1 takes α = 1/(2√T)); a step 8 of αλ = 0.5 moves w halfway to the batch's mean θ̃ at every
-iteration, so a late decay averages the last iterates instead of keeping the last one's noise. Step 8 is the meta-step every algorithm shares,
-:meth:`~memrl_trl.meta.MetaAlgorithm.apply_direction`, along the direction mean_i λ(θ̃_i - w).
+iteration, so a late decay averages the last iterates instead of keeping the last one's noise. Step 8 is the
+meta-step every algorithm shares, :meth:`~memrl_trl.meta.MetaAlgorithm.apply_direction`, along the direction
+mean_i λ(θ̃_i - w).
 
 Step 6's objective is :class:`~memrl_trl.objectives.MoreauProximalLoss`, read through the objective source
 (:mod:`memrl_trl.adaptation.source`): F̃_i from a fresh batch with a trajectory sampler, the exact
