@@ -32,6 +32,7 @@ import argparse
 import csv
 import json
 import os
+import signal
 import statistics
 import subprocess
 import sys
@@ -168,6 +169,8 @@ def main(argv=None) -> dict:
     report = {"command": "python benchmarks/before_after.py " + " ".join(argv if argv is not None else sys.argv[1:]),
               "machine": f"{platform.machine()}, {os.cpu_count()} cores", "torch": torch.__version__,
               "quick": args.quick, "loadavg_start": list(os.getloadavg()), "settings": {}}
+    # SIGTERM (a job's time limit, kill) unwinds like Ctrl-C, so the temporary worktree is removed either way
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     with tempfile.TemporaryDirectory() as work:
         old = Path(work) / "before"
         _git("worktree", "add", "--detach", str(old), before)

@@ -43,3 +43,22 @@ def test_before_after_refuses_what_is_not_a_commit(tmp_path):
     assert proc.returncode == 2 and "is not a commit of this repository" in proc.stderr
     proc = _run("--before", "HEAD", "--settings", "nope", "--out", str(tmp_path))
     assert proc.returncode == 2 and "unknown setting(s) ['nope']" in proc.stderr
+
+
+def test_sigterm_removes_the_temporary_worktree(tmp_path):
+    import signal
+    import time
+
+    worktrees = subprocess.run(["git", "worktree", "list"], cwd=ROOT, capture_output=True, text=True).stdout
+    proc = subprocess.Popen([sys.executable, "benchmarks/before_after.py", "--quick", "--before", "HEAD", "--out",
+                             str(tmp_path)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for _ in range(600):                      # until its first training run has started
+        listed = subprocess.run(["git", "worktree", "list"], cwd=ROOT, capture_output=True, text=True).stdout
+        if listed != worktrees:
+            break
+        time.sleep(0.1)
+    time.sleep(1)
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert subprocess.run(["git", "worktree", "list"], cwd=ROOT, capture_output=True, text=True).stdout == worktrees
