@@ -44,6 +44,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -256,6 +257,16 @@ def _machine() -> dict:
     return throughput._machine()
 
 
+def _commit() -> str:
+    """This checkout's commit, marked when its tracked files have uncommitted changes."""
+    from benchmarks.before_after import describe
+
+    try:
+        return describe(ROOT)
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
 def _fmt_rate(x: float) -> str:
     return f"{x / 1e6:.3f}M" if x >= 1e5 else f"{x / 1e3:.1f}k"
 
@@ -378,7 +389,8 @@ def markdown(report: dict) -> str:
     extra = "\n".join(f"- {n}" for n in notes(report))
     return f"""# Throughput of MEMRL on MAML's 2-D point navigation
 
-Command: `{report['command']}`{' (quick mode: small sizes, few repeats)' if report['quick'] else ''}
+Command: `{report['command']}`{' (quick mode: small sizes, few repeats)' if report['quick'] else ''}, at commit
+{report.get('commit', 'unknown')}
 
 Machine: {m['cpu']}, {m['cpu_count']} cores, {m['platform']}; torch {m['torch']}, torchrl {m['torchrl']},
 tensordict {m['tensordict']}; `torch.set_num_threads({report['threads']})`. Load average {m['loadavg_start'][0]:.1f}
@@ -426,7 +438,8 @@ def main(argv=None) -> dict:
     B, D, reps = (4, 5, args.repeats or 3) if args.quick else (20, 20, args.repeats or 11)
     K = args.K
     cli = argv if argv is not None else sys.argv[1:]
-    report = {"command": " ".join(["python", "benchmarks/point_nav.py", *cli]), "quick": args.quick,
+    report = {"command": " ".join(["python", "benchmarks/point_nav.py", *cli]), "commit": _commit(),
+              "quick": args.quick,
               "threads": args.threads, "machine": _machine(),
               "setting": {"B": B, "D": D, "H": H, "K": K, "width": WIDTH, "depth": DEPTH, "repeats": reps,
                           "transitions_per_iteration": K * B * D * H, **HYPER},

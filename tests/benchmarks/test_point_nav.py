@@ -127,8 +127,8 @@ def test_pure_torch_sigmoid_activation_is_tanh_up_to_rounding():
 def test_quick_point_nav_benchmark_writes_json_png_and_markdown(tmp_path):
     stdout, report = run_quick_benchmark("point_nav", tmp_path)
     assert "| work | implementation |" in stdout and "pytorch-maml-rl" in stdout
-    assert {"machine", "setting", "command", "results", "sampling", "ratios", "targets", "floor", "quoted"} <= set(
-        report) and report["quick"]
+    assert {"machine", "setting", "command", "commit", "results", "sampling", "ratios", "targets", "floor",
+            "quoted"} <= set(report) and report["quick"]
     assert set(report["results"]) == {"torchrl/direct", "torchrl/collector", "pure-torch",
                                       "torchrl/direct+linear-baseline+normalized", "pure-torch/reuse-rollout-mean",
                                       "pure-torch/tanh-as-sigmoid"}
