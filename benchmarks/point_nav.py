@@ -358,8 +358,9 @@ def notes(report: dict) -> list[str]:
                f"{smp['pure-torch']['ms']:.1f} ms) and the rest on the K loss forward/backward passes; the batched "
                f"GEMMs alone take {f['ms']:.1f} ms ({f['gflops']:.0f} GFLOP/s).")
     gap, sgap = direct["ms"] - pure["ms"], s["K"] * (smp["torchrl/direct"]["ms"] - smp["pure-torch"]["ms"])
-    out.append(f"torchrl/direct is {gap:.1f} ms per meta-iteration slower than pure-torch; "
-               f"{sgap:.1f} ms of that is in sampling (K × the sampling-only difference).")
+    out.append(f"torchrl/direct is {abs(gap):.1f} ms per meta-iteration {'slower' if gap >= 0 else 'faster'} than "
+               f"pure-torch; its sampling is {abs(sgap):.1f} ms {'slower' if sgap >= 0 else 'faster'} (K × the "
+               f"sampling-only difference).")
     if "torchrl/direct+linear-baseline+normalized" in res:
         lin = res["torchrl/direct+linear-baseline+normalized"]["ms"] - direct["ms"]
         out.append(f"The linear baseline and advantage normalisation add {lin:.1f} ms per meta-iteration "
@@ -389,8 +390,8 @@ def markdown(report: dict) -> str:
     extra = "\n".join(f"- {n}" for n in notes(report))
     return f"""# Throughput of MEMRL on MAML's 2-D point navigation
 
-Command: `{report['command']}`{' (quick mode: small sizes, few repeats)' if report['quick'] else ''}, at commit
-{report.get('commit', 'unknown')}
+Command: `{report['command']}` (commit {report.get('commit', 'unknown')}){' (quick mode: small sizes, few repeats)'
+                                                                            if report['quick'] else ''}
 
 Machine: {m['cpu']}, {m['cpu_count']} cores, {m['platform']}; torch {m['torch']}, torchrl {m['torchrl']},
 tensordict {m['tensordict']}; `torch.set_num_threads({report['threads']})`. Load average {m['loadavg_start'][0]:.1f}
