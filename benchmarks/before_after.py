@@ -44,6 +44,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks.scaling import same_w  # noqa: E402  (the final w of two run dirs, bit for bit)
+
 SETTINGS = {
     "point_nav": ["experiment=point_nav", "transitions=null", "inner.steps=2", "tasks.num_eval_tasks=2",
                   "evaluator.episodes=2"],
@@ -79,15 +81,6 @@ def train(checkout: Path, args: list[str], run: Path) -> dict:
     summary = json.loads((run / "summary.json").read_text())
     return {"iteration_ms": iteration_ms, "command_wall_s": round(wall, 2),
             "transitions_per_iteration": summary["train_transitions"] / summary["iterations"]}
-
-
-def same_w(a: Path, b: Path) -> bool:
-    import torch
-
-    from memrl_trl.checkpoint import load_checkpoint
-
-    wa, wb = (load_checkpoint(r / "checkpoints" / "last.pt")["algo"]["w"] for r in (a, b))
-    return all(torch.equal(v, wb[k]) for k, v in wa.items(True, True))
 
 
 def measure(name: str, args: list[str], sides: dict[str, Path], iterations: int, warmup: int, repeats: int,
