@@ -29,22 +29,19 @@ It prints a table and writes ``before_after.json`` and ``before_after.md`` under
 from __future__ import annotations
 
 import argparse
-import csv
-import json
 import os
 import signal
 import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.scaling import same_w  # noqa: E402  (the final w of two run dirs, bit for bit)
+from benchmarks.scaling import commit, run_training, same_w  # noqa: E402
 
 SETTINGS = {
     "point_nav": ["experiment=point_nav", "transitions=null", "inner.steps=2", "tasks.num_eval_tasks=2",
@@ -57,30 +54,15 @@ QUICK = {"point_nav": ["experiment=point_nav", "transitions=null", "inner.steps=
 COMMON = ["progress=false", "logger=csv", "checkpoint_interval=1000", "num_threads=1"]
 
 
-def _git(*args: str, cwd: Path = ROOT) -> str:
-    return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, check=True).stdout.strip()
-
-
-def describe(checkout: Path) -> str:
-    """The commit of ``checkout``, marked when its tracked files have uncommitted changes."""
-    dirty = _git("status", "--porcelain", "--untracked-files=no", cwd=checkout)
-    return _git("rev-parse", "--short", "HEAD", cwd=checkout) + (" (+ uncommitted changes)" if dirty else "")
+def _git(*args: str) -> str:
+    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
 
 
 def train(checkout: Path, args: list[str], run: Path) -> dict:
-    """One ``python train.py`` of ``checkout``'s code; its per-iteration times and transitions per iteration."""
+    """One ``python train.py`` of ``checkout``'s code (:func:`~benchmarks.scaling.run_training`'s record)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(checkout)}
-    cmd = [sys.executable, str(checkout / "train.py"), *args, f"hydra.run.dir={run}"]
-    start = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=checkout, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - start
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
-    with open(run / "metrics" / "scalars" / "time" / "iter_ms.csv") as f:
-        iteration_ms = [float(row[1]) for row in csv.reader(f)]
-    summary = json.loads((run / "summary.json").read_text())
-    return {"iteration_ms": iteration_ms, "command_wall_s": round(wall, 2),
-            "transitions_per_iteration": summary["train_transitions"] / summary["iterations"]}
+    return run_training([sys.executable, str(checkout / "train.py"), *args, f"hydra.run.dir={run}"], run, env,
+                        checkout)
 
 
 def measure(name: str, args: list[str], sides: dict[str, Path], iterations: int, warmup: int, repeats: int,
@@ -169,7 +151,7 @@ def main(argv=None) -> dict:
         _git("worktree", "add", "--detach", str(old), before)
         try:
             sides = {"before": old, "after": ROOT}
-            report["commits"] = {side: describe(path) for side, path in sides.items()}
+            report["commits"] = {side: commit(path) for side, path in sides.items()}
             for name, overrides in settings.items():
                 report["settings"][name] = measure(name, overrides, sides, iterations, warmup, repeats, Path(work))
         finally:

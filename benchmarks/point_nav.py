@@ -44,7 +44,6 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -57,7 +56,7 @@ if str(ROOT) not in sys.path:
 
 import torch  # noqa: E402
 
-from benchmarks import throughput  # noqa: E402
+from benchmarks import scaling, throughput  # noqa: E402
 from benchmarks.loops_point import PureTorchPointMEMRL, point_policy_params  # noqa: E402
 from memrl_trl.adaptation import ProximalAscent, TrajectorySampler  # noqa: E402
 from memrl_trl.envs import PointNavigationEnv  # noqa: E402
@@ -257,16 +256,6 @@ def _machine() -> dict:
     return throughput._machine()
 
 
-def _commit() -> str:
-    """This checkout's commit, marked when its tracked files have uncommitted changes."""
-    from benchmarks.before_after import describe
-
-    try:
-        return describe(ROOT)
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def _fmt_rate(x: float) -> str:
     return f"{x / 1e6:.3f}M" if x >= 1e5 else f"{x / 1e3:.1f}k"
 
@@ -439,7 +428,7 @@ def main(argv=None) -> dict:
     B, D, reps = (4, 5, args.repeats or 3) if args.quick else (20, 20, args.repeats or 11)
     K = args.K
     cli = argv if argv is not None else sys.argv[1:]
-    report = {"command": " ".join(["python", "benchmarks/point_nav.py", *cli]), "commit": _commit(),
+    report = {"command": " ".join(["python", "benchmarks/point_nav.py", *cli]), "commit": scaling.commit(),
               "quick": args.quick,
               "threads": args.threads, "machine": _machine(),
               "setting": {"B": B, "D": D, "H": H, "K": K, "width": WIDTH, "depth": DEPTH, "repeats": reps,

@@ -76,17 +76,31 @@ COMMON = ["progress=false", "logger=csv", "checkpoint_interval=1000"]
 TARGET = {"cheetah_vel": 1.6}
 
 
-def _commit() -> str:
+def commit(checkout: Path = ROOT) -> str:
+    """The commit of ``checkout``, marked when its tracked files have uncommitted changes ("unknown" outside git)."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=checkout, capture_output=True, text=True, check=True).stdout.strip()
+
     try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                              check=True).stdout.strip()
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+        return git("rev-parse", "--short", "HEAD") + (" (+ uncommitted changes)" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
 
-def _iteration_ms(run: Path) -> list[float]:
+def run_training(cmd: list[str], run: Path, env: dict, cwd: Path) -> dict:
+    """Run the training command ``cmd`` (whose run dir is ``run``); its per-iteration times (the trainer's
+    ``time/iter_ms``), its sampled transitions per iteration and the command's wall time."""
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
     with open(run / "metrics" / "scalars" / "time" / "iter_ms.csv") as f:
-        return [float(row[1]) for row in csv.reader(f)]
+        iteration_ms = [float(row[1]) for row in csv.reader(f)]
+    summary = json.loads((run / "summary.json").read_text())
+    return {"iteration_ms": iteration_ms, "command_wall_s": round(wall, 2),
+            "transitions_per_iteration": summary["train_transitions"] / summary["iterations"]}
 
 
 #: how each round uses the cores: label -> (processes, torch threads per process)
@@ -94,20 +108,12 @@ MODES = {"1": (1, 1), "2": (2, 1), "1x2": (1, 2)}
 
 
 def train(args: list[str], run: Path, processes: int, threads: int = 1) -> dict:
-    """One training run; returns its per-iteration times, its sampled transitions per iteration and the command's
-    wall time."""
+    """One training run with ``processes`` × ``threads`` (:func:`run_training`'s record)."""
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
     launcher = [sys.executable] if processes == 1 else \
         [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={processes}"]
     cmd = [*launcher, str(ROOT / "train.py"), *args, f"num_threads={threads}", f"hydra.run.dir={run}"]
-    start = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=run.parent, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - start
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
-    summary = json.loads((run / "summary.json").read_text())
-    return {"iteration_ms": _iteration_ms(run), "command_wall_s": round(wall, 2),
-            "transitions_per_iteration": summary["train_transitions"] / summary["iterations"]}
+    return run_training(cmd, run, env, run.parent)
 
 
 def same_w(a: Path, b: Path) -> bool:
@@ -329,7 +335,7 @@ def main(argv=None) -> dict:
         "command": "python benchmarks/scaling.py" + (" --quick" if args.quick else "") +
                    (f" --settings {' '.join(args.settings)}" if args.settings else "") +
                    (f" --repeats {args.repeats}" if args.repeats else ""),
-        "commit": _commit(),
+        "commit": commit(),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "torch": torch.__version__,
         "quick": args.quick,
