@@ -254,17 +254,17 @@ def _train(cfg: DictConfig, out: Path, signals: Signals, on_start: Callable[[Pat
                     metrics.update(shard.scalar_means({
                         "train/adapted_return": post,
                         "train/adapted_undiscounted_return": sampled_return(batch, cfg.gamma, discounted=False)}))
-                if per_task:        # [B, 2]: pre, post (pre twice on an iteration without the batch at θ̃)
-                    per_task_returns = shard.gather(torch.stack([pre, pre if post is None else post], 1)).tolist()
+                if per_task:        # [B, 1 or 2]: pre (and post, on an iteration with the batch at θ̃)
+                    per_task_returns = shard.gather(torch.stack([pre] if post is None else [pre, post], 1)).tolist()
                 metrics["time/iter_ms"] = 1000 * (time.perf_counter() - t0)
                 if logger is not None:
                     logger.log_metrics(metrics, step=t)
                     if per_task:
-                        for i, (r0, r1) in enumerate(per_task_returns):
+                        for i, (r0, *r1) in enumerate(per_task_returns):
                             j = task_index(tasks[i], pool)
                             logger.log_scalar(f"train/task_{j}/pre_adaptation_return", r0, step=t)
-                            if post is not None:
-                                logger.log_scalar(f"train/task_{j}/adapted_return", r1, step=t)
+                            if r1:
+                                logger.log_scalar(f"train/task_{j}/adapted_return", r1[0], step=t)
             in_step = False         # evaluate and checkpoint
             if t % cfg.eval_interval == 0 or t == cfg.iterations:
                 if writer:
