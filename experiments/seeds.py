@@ -10,8 +10,10 @@ at t = 0 and at t = T (mean ± std over seeds), whether every seed's greedy adap
 the issue's targets. Figures: the paper's Figure 1 panels (greedy adapted paths at t = 0 and t = T, and the
 per-task reward curves) of seed 0, and the normalized adapted return against t with its spread over seeds.
 
-Writes ``experiments/results/<name>_seeds.{json,md,png}`` and seed 0's Figure 1 panels
-``<name>_seeds_seed0_navigation.png`` and ``<name>_seeds_seed0_reward_curves.png``.
+Writes ``experiments/results/<name>.{json,md,png}`` (``<name>`` is ``--name``, by default ``<experiment>_seeds``)
+and seed 0's Figure 1 panels ``<name>_seed0_navigation.png`` and ``<name>_seed0_reward_curves.png``.
+
+    python experiments/seeds.py --experiment plain_step --name plain_step_centre_seeds env.start=[0,0]
 """
 
 from __future__ import annotations
@@ -43,11 +45,14 @@ def main(argv=None) -> dict:
     p.add_argument("--workers", type=int, default=1, help="parallel training processes")
     p.add_argument("--fresh", action="store_true", help="retrain even if a cached run exists")
     p.add_argument("--quick", action="store_true", help="2 seeds, 10 iterations (a smoke test of the script)")
+    p.add_argument("--name", default=None,
+                   help="results and runs name (default <experiment>_seeds); e.g. plain_step_centre_seeds for a "
+                        "variant set by overrides, so it does not share the preset's cache and page")
     p.add_argument("overrides", nargs="*", help="extra train.py overrides for every run")
     args = p.parse_args(argv)
     seeds = args.seeds[:2] if args.quick else args.seeds
     extra = [*args.overrides, *(["iterations=10", "eval_interval=5"] if args.quick else [])]
-    name = f"{args.experiment}_seeds" + ("_quick" if args.quick else "")
+    name = (args.name or f"{args.experiment}_seeds") + ("_quick" if args.quick else "")
     jobs = {f"seed_{s}": [f"experiment={args.experiment}", f"seed={s}", "progress=false", *extra] for s in seeds}
     summaries = run_trainings(name, jobs, workers=args.workers, fresh=args.fresh)
 

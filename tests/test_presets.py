@@ -71,16 +71,18 @@ def test_sweep_runs_under_train_py_and_the_report_tabulates_it(tmp_path):
 
 @pytest.mark.slow
 def test_seeds_script_quick(tmp_path):
-    run_script(tmp_path, "experiments/seeds.py", "--experiment", "paper", "--quick", "env.num_trajectories=3",
-               "policy.hidden=8", timeout=600)
-    data = json.loads((tmp_path / "res" / "paper_seeds_quick.json").read_text())
+    # --name: a variant set by overrides gets its own page and cache, not the preset's
+    run_script(tmp_path, "experiments/seeds.py", "--experiment", "paper", "--quick", "--name", "paper_small_seeds",
+               "env.num_trajectories=3", "policy.hidden=8", timeout=600)
+    assert not (tmp_path / "res" / "paper_seeds_quick.json").exists()
+    data = json.loads((tmp_path / "res" / "paper_small_seeds_quick.json").read_text())
     assert data["seeds"] == [0, 1] and data["iterations"] == 10
     assert set(data["targets"]) >= {"adapted_mean_per_task_ge_0.9", "no_seed_below_0.8"}
     final = data["table"]["adapted t=10"]["per_seed_per_task"]
     assert data["adapted_lowest_task_per_seed"] == [min(v) for v in final]
     assert data["adapted_lowest_seed_per_task"] == [min(v[i] for v in final) for i in range(3)]
     assert data["seeds_with_a_task_below_0.9"] == sum(min(v) < 0.9 for v in final)
-    assert (tmp_path / "res" / "paper_seeds_quick.png").exists()
+    assert (tmp_path / "res" / "paper_small_seeds_quick.png").exists()
 
 
 @pytest.mark.slow
