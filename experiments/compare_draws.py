@@ -1,0 +1,129 @@
+"""Does a new draw of a results page agree with the published one? (issue 25, item 2)
+
+    python experiments/compare_draws.py 7dfba8c:docs/results/cheetah_vel.json docs/results/cheetah_vel.json
+
+Each argument is a result file of ``presets.py``, ``point_nav.py``, ``seeds.py`` or ``baselines.py``; ``REV:PATH``
+reads it as committed at ``REV`` (``git show``), so the published draw needs no copy. For every row present in both
+(a method, or a table row such as ``adapted t=300``) and every column of its per-seed values (the inner step k, or
+the task), the two draws' seeds are compared by a 95% interval of the difference of means: Welch's standard error
+with the conservative min(n₁, n₂) − 1 degrees of freedom (Welch's own lie above it). A comparison *disagrees* when
+that interval excludes 0. At 95% about one comparison in twenty disagrees by chance alone, so a page reads a lone
+disagreement among many as noise and a run of them in one method as a real change.
+
+Writes ``<out>/<name>.{json,md}`` (``--name``, by default ``<new file's stem>_draws``; ``--out``, by default the
+new file's folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import _common  # noqa: E402
+from _common import ROOT, _T95  # noqa: E402
+
+
+def load(spec: str) -> tuple[dict, str]:
+    """A result file and where it came from: ``REV:PATH`` from git, else a path."""
+    rev, sep, path = spec.partition(":")
+    if sep and not Path(spec).exists():
+        text = subprocess.run(["git", "show", f"{rev}:{path}"], cwd=ROOT, capture_output=True, text=True)
+        if text.returncode != 0:
+            raise SystemExit(f"cannot read {path!r} at {rev!r}: {text.stderr.strip()}")
+        return json.loads(text.stdout), spec
+    if not Path(spec).exists():
+        raise SystemExit(f"no result file {spec!r}: give a path or REV:PATH (e.g. 7dfba8c:docs/results/cheetah_vel.json)")
+    return json.loads(Path(spec).read_text()), spec
+
+
+def per_seed_tables(data: dict) -> dict[tuple[str, str], tuple[list[str], list[list[float]]]]:
+    """{(row, quantity): (column labels, values[seed][column])} of a result file."""
+    rows = data.get("rows") if isinstance(data.get("rows"), dict) else data.get("table")
+    if not isinstance(rows, dict):
+        raise SystemExit("the file has neither 'rows' (presets.py, point_nav.py) nor 'table' (seeds.py, baselines.py)")
+    out = {}
+    for row, entry in rows.items():
+        if not isinstance(entry, dict):
+            continue
+        for key, values in entry.items():
+            if not (key.endswith("_per_seed") or key == "per_seed_per_task") or not values:
+                continue
+            width = len(values[0])
+            labels = ([f"k={k}" for k in entry["steps"]] if "steps" in entry and len(entry["steps"]) == width
+                      else [f"task {j}" for j in range(width)])
+            out[(row, key)] = (labels, values)
+    return out
+
+
+def difference_ci(old: list[float], new: list[float]) -> tuple[float, float, float]:
+    """new − old and its 95% interval (Welch's standard error, min(n₁, n₂) − 1 degrees of freedom)."""
+    diff = statistics.fmean(new) - statistics.fmean(old)
+    if len(old) < 2 or len(new) < 2:
+        return diff, -math.inf, math.inf
+    se = math.sqrt(statistics.variance(old) / len(old) + statistics.variance(new) / len(new))
+    half = _T95.get(min(len(old), len(new)) - 1, 1.96) * se
+    return diff, diff - half, diff + half
+
+
+def compare(old: dict, new: dict) -> list[dict]:
+    old_t, new_t = per_seed_tables(old), per_seed_tables(new)
+    shared = [key for key in new_t if key in old_t]
+    if not shared:
+        raise SystemExit("the two files share no (row, per-seed quantity): are they pages of the same script?")
+    out = []
+    for row, quantity in shared:
+        (labels, new_v), (old_labels, old_v) = new_t[(row, quantity)], old_t[(row, quantity)]
+        for j, label in enumerate(labels):
+            if j >= len(old_labels) or old_labels[j] != label:
+                continue
+            a, b = [s[j] for s in old_v], [s[j] for s in new_v]
+            diff, low, high = difference_ci(a, b)
+            out.append({"row": row, "quantity": quantity, "column": label, "old_mean": statistics.fmean(a),
+                        "old_n": len(a), "new_mean": statistics.fmean(b), "new_n": len(b), "difference": diff,
+                        "difference_ci95": [low, high], "disagrees": not (low <= 0.0 <= high)})
+    return out
+
+
+def markdown(old_spec: str, new_spec: str, old: dict, new: dict, rows: list[dict]) -> str:
+    lines = [f"### Two draws of one page: `{new_spec}` against `{old_spec}`", "",
+             f"Published draw: commit {old.get('commit', '?')}, {old.get('machine', '?')}.  ",
+             f"New draw: commit {new.get('commit', '?')}, {new.get('machine', '?')}.", "",
+             "Difference of means new − old with its 95% interval (Welch, min(n₁, n₂) − 1 degrees of freedom); "
+             "**disagrees** when the interval excludes 0.", "",
+             "| row | quantity | column | published (n) | new (n) | new − published [95%] | |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        low, high = r["difference_ci95"]
+        lines.append(f"| {r['row']} | {r['quantity']} | {r['column']} | {r['old_mean']:.3f} ({r['old_n']}) | "
+                     f"{r['new_mean']:.3f} ({r['new_n']}) | {r['difference']:+.3f} [{low:+.3f}, {high:+.3f}] | "
+                     f"{'**disagrees**' if r['disagrees'] else 'agrees'} |")
+    n_bad = sum(r["disagrees"] for r in rows)
+    lines += ["", f"{n_bad} of {len(rows)} comparisons disagree (about {len(rows) / 20:.1f} would by chance alone)."]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("old", help="the published draw: a result file, or REV:PATH")
+    p.add_argument("new", help="the new draw: a result file, or REV:PATH")
+    p.add_argument("--name", default=None, help="output stem (default <new stem>_draws)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: the new file's)")
+    args = p.parse_args(argv)
+    (old, old_spec), (new, new_spec) = load(args.old), load(args.new)
+    rows = compare(old, new)
+    new_path = Path(new_spec.partition(":")[2] if not Path(new_spec).exists() else new_spec)
+    _common.RESULTS = args.out or new_path.parent
+    data = {"old": old_spec, "new": new_spec, "old_commit": old.get("commit"), "new_commit": new.get("commit"),
+            "rows": rows, "disagreeing": sum(r["disagrees"] for r in rows)}
+    _common.write_result(args.name or f"{new_path.stem}_draws", data, markdown(old_spec, new_spec, old, new, rows))
+    return data
+
+
+if __name__ == "__main__":
+    main()

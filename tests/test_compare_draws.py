@@ -1,0 +1,61 @@
+"""experiments/compare_draws.py: two draws of a results page, compared seed set against seed set."""
+
+import json
+import math
+import statistics
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+
+import compare_draws  # noqa: E402
+
+
+def test_difference_interval_is_welch_with_the_conservative_degrees_of_freedom():
+    old, new = [1.0, 2.0, 4.0], [3.0, 5.0, 6.0, 9.0]
+    diff, low, high = compare_draws.difference_ci(old, new)
+    se = math.sqrt(statistics.variance(old) / 3 + statistics.variance(new) / 4)
+    assert diff == pytest.approx(statistics.fmean(new) - statistics.fmean(old))
+    # min(3, 4) - 1 = 2 degrees of freedom: t = 4.303
+    assert (low, high) == pytest.approx((diff - 4.303 * se, diff + 4.303 * se))
+
+
+def _presets_page(per_seed: list[list[float]]) -> dict:
+    return {"commit": "abc", "rows": {"memrl (own adaptation)": {
+        "steps": [0, 1], "sampled_undiscounted_return_per_seed": per_seed,
+        "sampled_undiscounted_return_per_seed_per_goal": [[[0.0]]]}}}
+
+
+def test_a_shift_beyond_the_spread_disagrees_and_a_reshuffle_agrees(tmp_path):
+    old = _presets_page([[-50.0, -30.0], [-52.0, -33.0], [-51.0, -31.0]])
+    same = _presets_page([[-51.0, -31.0], [-50.0, -33.0], [-52.0, -30.0]])
+    shifted = _presets_page([[-50.5, -20.0], [-51.5, -21.0], [-51.0, -22.0]])
+    assert not any(r["disagrees"] for r in compare_draws.compare(old, same))
+    rows = compare_draws.compare(old, shifted)
+    assert [(r["column"], r["disagrees"]) for r in rows] == [("k=0", False), ("k=1", True)]
+    # the per-goal values are not a per-seed quantity
+    assert {r["quantity"] for r in rows} == {"sampled_undiscounted_return_per_seed"}
+
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    (tmp_path / "new.json").write_text(json.dumps(shifted))
+    data = compare_draws.main([str(tmp_path / "old.json"), str(tmp_path / "new.json"), "--out", str(tmp_path / "o")])
+    assert data["disagreeing"] == 1
+    assert "**disagrees**" in (tmp_path / "o" / "new_draws.md").read_text()
+
+
+def test_seeds_tables_compare_per_task_and_unrelated_files_are_refused():
+    old = {"table": {"adapted t=300": {"per_seed_per_task": [[0.9, 0.95], [0.92, 0.97]]}}}
+    new = {"table": {"adapted t=300": {"per_seed_per_task": [[0.91, 0.96], [0.93, 0.94]]}}}
+    assert [r["column"] for r in compare_draws.compare(old, new)] == ["task 0", "task 1"]
+    with pytest.raises(SystemExit, match="share no"):
+        compare_draws.compare(old, {"table": {"other": {"per_seed_per_task": [[1.0]]}}})
+
+
+@pytest.mark.skipif(not (Path(__file__).resolve().parents[1] / ".git").exists(), reason="not a git checkout")
+def test_a_published_draw_is_read_from_git():
+    data, spec = compare_draws.load("HEAD:experiments/results/plain_step_seeds.json")
+    assert spec.startswith("HEAD:") and data["seeds"] == list(range(10))
+    with pytest.raises(SystemExit, match="cannot read"):
+        compare_draws.load("HEAD:no/such/file.json")
