@@ -27,7 +27,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import _common  # noqa: E402
-from _common import ROOT, _T95  # noqa: E402
+from _common import _T95, ROOT  # noqa: E402
 
 
 def load(spec: str) -> tuple[dict, str]:
@@ -39,7 +39,8 @@ def load(spec: str) -> tuple[dict, str]:
             raise SystemExit(f"cannot read {path!r} at {rev!r}: {text.stderr.strip()}")
         return json.loads(text.stdout), spec
     if not Path(spec).exists():
-        raise SystemExit(f"no result file {spec!r}: give a path or REV:PATH (e.g. 7dfba8c:docs/results/cheetah_vel.json)")
+        raise SystemExit(f"no result file {spec!r}: give a path, or REV:PATH such as "
+                         "7dfba8c:docs/results/cheetah_vel.json")
     return json.loads(Path(spec).read_text()), spec
 
 
@@ -97,7 +98,8 @@ def markdown(old_spec: str, new_spec: str, old: dict, new: dict, rows: list[dict
              f"New draw: commit {new.get('commit', '?')}, {new.get('machine', '?')}.", "",
              "Difference of means new − old with its 95% interval (Welch, min(n₁, n₂) − 1 degrees of freedom); "
              "**disagrees** when the interval excludes 0.", "",
-             "| row | quantity | column | published (n) | new (n) | new − published [95%] | |", "|---|---|---|---|---|---|---|"]
+             "| row | quantity | column | published (n) | new (n) | new − published [95%] | |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         low, high = r["difference_ci95"]
         lines.append(f"| {r['row']} | {r['quantity']} | {r['column']} | {r['old_mean']:.3f} ({r['old_n']}) | "
