@@ -1,6 +1,6 @@
 """Does a new draw of a results page agree with the published one? (issue 25, item 2)
 
-    python experiments/compare_draws.py 7dfba8c:docs/results/cheetah_vel.json docs/results/cheetah_vel.json
+    python experiments/compare_draws.py 9d96413:docs/results/cheetah_vel.json docs/results/cheetah_vel.json
 
 Each argument is a result file of ``presets.py``, ``point_nav.py``, ``seeds.py`` or ``baselines.py``; ``REV:PATH``
 reads it as committed at ``REV`` (``git show``), so the published draw needs no copy. For every row present in both
@@ -8,7 +8,9 @@ reads it as committed at ``REV`` (``git show``), so the published draw needs no 
 the task), the two draws' seeds are compared by a 95% interval of the difference of means: Welch's standard error
 with the conservative min(n₁, n₂) − 1 degrees of freedom (Welch's own lie above it). A comparison *disagrees* when
 that interval excludes 0. At 95% about one comparison in twenty disagrees by chance alone, so a page reads a lone
-disagreement among many as noise and a run of them in one method as a real change.
+disagreement among many as noise and a run of them in one method as a real change. Where the two files scored
+different goal sets (a preset's held-out goals grew), both are compared on the goals they share, from their
+per-goal values.
 
 Writes ``<out>/<name>.{json,md}`` (``--name``, by default ``<new file's stem>_draws``; ``--out``, by default the
 new file's folder).
@@ -40,12 +42,15 @@ def load(spec: str) -> tuple[dict, str]:
         return json.loads(text.stdout), spec
     if not Path(spec).exists():
         raise SystemExit(f"no result file {spec!r}: give a path, or REV:PATH such as "
-                         "7dfba8c:docs/results/cheetah_vel.json")
+                         "9d96413:docs/results/cheetah_vel.json")
     return json.loads(Path(spec).read_text()), spec
 
 
-def per_seed_tables(data: dict) -> dict[tuple[str, str], tuple[list[str], list[list[float]]]]:
-    """{(row, quantity): (column labels, values[seed][column])} of a result file."""
+def per_seed_tables(data: dict, goals: list[int] | None = None) -> dict[tuple[str, str], tuple[list[str], list]]:
+    """{(row, quantity): (column labels, values[seed][column])} of a result file.
+
+    ``goals``: indices of the evaluation goals to keep. Where a row has per-goal values (``*_per_seed_per_goal``,
+    ``[seed][goal][k]``), its per-seed values are then recomputed as their mean over those goals alone."""
     rows = data.get("rows") if isinstance(data.get("rows"), dict) else data.get("table")
     if not isinstance(rows, dict):
         raise SystemExit("the file has neither 'rows' (presets.py, point_nav.py) nor 'table' (seeds.py, baselines.py)")
@@ -54,13 +59,30 @@ def per_seed_tables(data: dict) -> dict[tuple[str, str], tuple[list[str], list[l
         if not isinstance(entry, dict):
             continue
         for key, values in entry.items():
-            if not (key.endswith("_per_seed") or key == "per_seed_per_task") or not values:
+            if goals is not None and key.endswith("_per_seed_per_goal") and values:
+                key = key.removesuffix("_per_goal")
+                values = [[statistics.fmean(seed[g][j] for g in goals) for j in range(len(seed[0]))]
+                          for seed in values]
+            elif not (key.endswith("_per_seed") or key == "per_seed_per_task") or not values:
                 continue
+            elif goals is not None and f"{key}_per_goal" in entry:
+                continue                                   # recomputed on the kept goals above
             width = len(values[0])
             labels = ([f"k={k}" for k in entry["steps"]] if "steps" in entry and len(entry["steps"]) == width
                       else [f"task {j}" for j in range(width)])
             out[(row, key)] = (labels, values)
     return out
+
+
+def shared_goals(old: dict, new: dict) -> tuple[list[int], list[int]] | None:
+    """Indices (in old, in new) of the evaluation goals both files scored, where their goal lists differ."""
+    a, b = old.get("goals"), new.get("goals")
+    if not isinstance(a, list) or not isinstance(b, list) or a == b:
+        return None
+    both = [g for g in b if g in a]
+    if not both:
+        raise SystemExit("the two files scored disjoint goal sets: their returns are not comparable")
+    return [a.index(g) for g in both], [b.index(g) for g in both]
 
 
 def difference_ci(old: list[float], new: list[float]) -> tuple[float, float, float]:
@@ -74,7 +96,10 @@ def difference_ci(old: list[float], new: list[float]) -> tuple[float, float, flo
 
 
 def compare(old: dict, new: dict) -> list[dict]:
-    old_t, new_t = per_seed_tables(old), per_seed_tables(new)
+    """Every shared (row, quantity, column), on the goals both files scored (:func:`shared_goals`)."""
+    goals = shared_goals(old, new)
+    old_t, new_t = (per_seed_tables(old, goals[0]), per_seed_tables(new, goals[1])) if goals else (
+        per_seed_tables(old), per_seed_tables(new))
     shared = [key for key in new_t if key in old_t]
     if not shared:
         raise SystemExit("the two files share no (row, per-seed quantity): are they pages of the same script?")
@@ -92,10 +117,17 @@ def compare(old: dict, new: dict) -> list[dict]:
     return out
 
 
+def _ranges(ix: list[int]) -> str:
+    return f"{ix[0]}-{ix[-1]}" if ix == list(range(ix[0], ix[-1] + 1)) else ", ".join(map(str, ix))
+
+
 def markdown(old_spec: str, new_spec: str, old: dict, new: dict, rows: list[dict]) -> str:
+    goals = shared_goals(old, new)
     lines = [f"### Two draws of one page: `{new_spec}` against `{old_spec}`", "",
              f"Published draw: commit {old.get('commit', '?')}, {old.get('machine', '?')}.  ",
              f"New draw: commit {new.get('commit', '?')}, {new.get('machine', '?')}.", "",
+             *([f"The two scored different goal sets; both are compared on the {len(goals[1])} goals they share "
+                f"(the new file's goals {_ranges(goals[1])}), from the per-goal values.", ""] if goals else []),
              "Difference of means new − old with its 95% interval (Welch, min(n₁, n₂) − 1 degrees of freedom); "
              "**disagrees** when the interval excludes 0.", "",
              "| row | quantity | column | published (n) | new (n) | new − published [95%] | |",
@@ -121,8 +153,10 @@ def main(argv=None) -> dict:
     rows = compare(old, new)
     new_path = Path(new_spec.partition(":")[2] if not Path(new_spec).exists() else new_spec)
     _common.RESULTS = args.out or new_path.parent
+    goals = shared_goals(old, new)
     data = {"old": old_spec, "new": new_spec, "old_commit": old.get("commit"), "new_commit": new.get("commit"),
-            "rows": rows, "disagreeing": sum(r["disagrees"] for r in rows)}
+            "shared_goals_new_index": goals[1] if goals else None, "rows": rows,
+            "disagreeing": sum(r["disagrees"] for r in rows)}
     _common.write_result(args.name or f"{new_path.stem}_draws", data, markdown(old_spec, new_spec, old, new, rows))
     return data
 

@@ -45,6 +45,24 @@ def test_a_shift_beyond_the_spread_disagrees_and_a_reshuffle_agrees(tmp_path):
     assert "**disagrees**" in (tmp_path / "o" / "new_draws.md").read_text()
 
 
+def test_a_grown_goal_set_is_compared_on_the_shared_goals_from_the_per_goal_values():
+    def page(goals, per_goal):   # per_goal[seed][goal][k]
+        per_seed = [[sum(g[j] for g in seed) / len(seed) for j in range(2)] for seed in per_goal]
+        return {"goals": goals, "rows": {"memrl": {"steps": [0, 1], "sampled_return_per_seed": per_seed,
+                                                   "sampled_return_per_seed_per_goal": per_goal}}}
+    old = page([[1.0], [2.0]], [[[-10, -5], [-20, -9]], [[-11, -6], [-21, -8]], [[-10, -4], [-19, -10]]])
+    # two more goals, far worse: on all goals the new draw looks worse, on the shared two it is the same
+    new = page([[1.0], [2.0], [3.0], [4.0]],
+               [[[-10, -5], [-20, -9], [-90, -90], [-95, -95]], [[-11, -6], [-21, -8], [-91, -90], [-94, -96]],
+                [[-10, -4], [-19, -10], [-90, -91], [-96, -95]]])
+    assert compare_draws.shared_goals(old, new) == ([0, 1], [0, 1])
+    rows = compare_draws.compare(old, new)
+    assert [r["quantity"] for r in rows] == ["sampled_return_per_seed"] * 2
+    assert all(r["difference"] == pytest.approx(0.0) and not r["disagrees"] for r in rows)
+    with pytest.raises(SystemExit, match="disjoint"):
+        compare_draws.compare(old, page([[5.0]], [[[-1, -1]]] * 3))
+
+
 def test_seeds_tables_compare_per_task_and_unrelated_files_are_refused():
     old = {"table": {"adapted t=300": {"per_seed_per_task": [[0.9, 0.95], [0.92, 0.97]]}}}
     new = {"table": {"adapted t=300": {"per_seed_per_task": [[0.91, 0.96], [0.93, 0.94]]}}}
