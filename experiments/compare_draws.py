@@ -68,8 +68,11 @@ def per_seed_tables(data: dict, goals: list[int] | None = None) -> dict[tuple[st
             elif goals is not None and f"{key}_per_goal" in entry:
                 continue                                   # recomputed on the kept goals above
             width = len(values[0])
-            labels = ([f"k={k}" for k in entry["steps"]] if "steps" in entry and len(entry["steps"]) == width
-                      else [f"task {j}" for j in range(width)])
+            if "steps" in entry and len(entry["steps"]) == width:
+                labels = [f"k={k}" for k in entry["steps"]]
+            else:       # per task, and the grid pages' headline: the mean over the tasks
+                labels = [*(f"task {j}" for j in range(width)), "mean over tasks"]
+                values = [[*seed, statistics.fmean(seed)] for seed in values]
             out[(row, key)] = (labels, values)
     return out
 

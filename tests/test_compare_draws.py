@@ -66,7 +66,9 @@ def test_a_grown_goal_set_is_compared_on_the_shared_goals_from_the_per_goal_valu
 def test_seeds_tables_compare_per_task_and_unrelated_files_are_refused():
     old = {"table": {"adapted t=300": {"per_seed_per_task": [[0.9, 0.95], [0.92, 0.97]]}}}
     new = {"table": {"adapted t=300": {"per_seed_per_task": [[0.91, 0.96], [0.93, 0.94]]}}}
-    assert [r["column"] for r in compare_draws.compare(old, new)] == ["task 0", "task 1"]
+    rows = compare_draws.compare(old, new)
+    assert [r["column"] for r in rows] == ["task 0", "task 1", "mean over tasks"]
+    assert rows[2]["old_mean"] == pytest.approx((0.9 + 0.95 + 0.92 + 0.97) / 4)
     with pytest.raises(SystemExit, match="share no"):
         compare_draws.compare(old, {"table": {"other": {"per_seed_per_task": [[1.0]]}}})
 
