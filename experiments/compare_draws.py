@@ -100,9 +100,8 @@ def difference_ci(old: list[float], new: list[float]) -> tuple[float, float, flo
 
 def compare(old: dict, new: dict) -> list[dict]:
     """Every shared (row, quantity, column), on the goals both files scored (:func:`shared_goals`)."""
-    goals = shared_goals(old, new)
-    old_t, new_t = (per_seed_tables(old, goals[0]), per_seed_tables(new, goals[1])) if goals else (
-        per_seed_tables(old), per_seed_tables(new))
+    old_goals, new_goals = shared_goals(old, new) or (None, None)
+    old_t, new_t = per_seed_tables(old, old_goals), per_seed_tables(new, new_goals)
     shared = [key for key in new_t if key in old_t]
     if not shared:
         raise SystemExit("the two files share no (row, per-seed quantity): are they pages of the same script?")
