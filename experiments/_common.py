@@ -28,6 +28,11 @@ RUNS = Path(os.environ.get("MEMRL_RUNS_DIR", ROOT / "outputs" / "experiments"))
 _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 
 
+def t95(df: int) -> float:
+    """The two-sided 95% Student-t quantile for ``df`` degrees of freedom (the normal's 1.96 beyond 9)."""
+    return _T95.get(df, 1.96)
+
+
 def _single_thread() -> None:
     # One thread per process: on a small shared machine, torch's default intra-op threads oversubscribe the
     # cores and make these tiny batches many times slower (measured ~13x on the 2-core dev machine).
@@ -121,7 +126,7 @@ def ci95(xs: list[float], low: float = 0.0, high: float = 1.0) -> tuple[float, f
     n = len(xs)
     if n < 2:
         return m, m
-    half = _T95.get(n - 1, 1.96) * s / math.sqrt(n)
+    half = t95(n - 1) * s / math.sqrt(n)
     return max(low, m - half), min(high, m + half)
 
 
@@ -167,11 +172,13 @@ def compact_json(obj) -> str:
     return dump(obj)
 
 
-def write_result(stem: str, data: dict, markdown: str) -> None:
-    RESULTS.mkdir(parents=True, exist_ok=True)
+def write_result(stem: str, data: dict, markdown: str, out: Path | None = None) -> None:
+    """``<out>/<stem>.{json,md}`` with the command, commit and machine (``out``: default :data:`RESULTS`)."""
+    out = RESULTS if out is None else out
+    out.mkdir(parents=True, exist_ok=True)
     data = {"command": command(), "commit": git_commit(), "machine": machine(), **data}
-    (RESULTS / f"{stem}.json").write_text(compact_json(data) + "\n")
+    (out / f"{stem}.json").write_text(compact_json(data) + "\n")
     footer = (f"\n\nRegenerate: `{data['command']}`  \nCommit: {data['commit']}  \nMachine: {data['machine']}\n")
-    (RESULTS / f"{stem}.md").write_text(markdown.rstrip() + footer)
+    (out / f"{stem}.md").write_text(markdown.rstrip() + footer)
     print(markdown)
-    print(f"wrote {RESULTS / (stem + '.json')} and .md", flush=True)
+    print(f"wrote {out / (stem + '.json')} and .md", flush=True)

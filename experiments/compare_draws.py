@@ -28,8 +28,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import _common  # noqa: E402
-from _common import _T95, ROOT  # noqa: E402
+from _common import ROOT, t95, write_result  # noqa: E402
 
 
 def load(spec: str) -> tuple[dict, str]:
@@ -94,7 +93,7 @@ def difference_ci(old: list[float], new: list[float]) -> tuple[float, float, flo
     if len(old) < 2 or len(new) < 2:
         return diff, -math.inf, math.inf
     se = math.sqrt(statistics.variance(old) / len(old) + statistics.variance(new) / len(new))
-    half = _T95.get(min(len(old), len(new)) - 1, 1.96) * se
+    half = t95(min(len(old), len(new)) - 1) * se
     return diff, diff - half, diff + half
 
 
@@ -123,8 +122,8 @@ def _ranges(ix: list[int]) -> str:
     return f"{ix[0]}-{ix[-1]}" if ix == list(range(ix[0], ix[-1] + 1)) else ", ".join(map(str, ix))
 
 
-def markdown(old_spec: str, new_spec: str, old: dict, new: dict, rows: list[dict]) -> str:
-    goals = shared_goals(old, new)
+def markdown(old_spec: str, new_spec: str, old: dict, new: dict, rows: list[dict],
+             goals: tuple[list[int], list[int]] | None) -> str:
     lines = [f"### Two draws of one page: `{new_spec}` against `{old_spec}`", "",
              f"Published draw: commit {old.get('commit', '?')}, {old.get('machine', '?')}.  ",
              f"New draw: commit {new.get('commit', '?')}, {new.get('machine', '?')}.", "",
@@ -154,12 +153,12 @@ def main(argv=None) -> dict:
     (old, old_spec), (new, new_spec) = load(args.old), load(args.new)
     rows = compare(old, new)
     new_path = Path(new_spec.partition(":")[2] if not Path(new_spec).exists() else new_spec)
-    _common.RESULTS = args.out or new_path.parent
     goals = shared_goals(old, new)
     data = {"old": old_spec, "new": new_spec, "old_commit": old.get("commit"), "new_commit": new.get("commit"),
             "shared_goals_new_index": goals[1] if goals else None, "rows": rows,
             "disagreeing": sum(r["disagrees"] for r in rows)}
-    _common.write_result(args.name or f"{new_path.stem}_draws", data, markdown(old_spec, new_spec, old, new, rows))
+    write_result(args.name or f"{new_path.stem}_draws", data, markdown(old_spec, new_spec, old, new, rows, goals),
+                 args.out or new_path.parent)
     return data
 
 

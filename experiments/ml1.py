@@ -21,8 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import _common  # noqa: E402
-from _common import ROOT, ci95, run_dir, run_trainings  # noqa: E402
+from _common import ROOT, ci95, mean_std, run_dir, run_trainings, write_result  # noqa: E402
 
 NAME = "ml1_reach"
 #: (label, key of the evaluation's "mean", whether it is a share in [0, 1])
@@ -46,7 +45,7 @@ def table(histories: dict[str, list[dict]]) -> dict:
         per_seed = [[firsts[t]["mean"][key], lasts[t]["mean"][key]] for t in histories]
         bounds = (0.0, 1.0) if share else (-math.inf, math.inf)
         cis = [ci95([s[i] for s in per_seed], *bounds) for i in range(2)]
-        out[label] = {"per_seed": per_seed, "mean": [sum(s[i] for s in per_seed) / len(per_seed) for i in range(2)],
+        out[label] = {"per_seed": per_seed, "mean": [mean_std([s[i] for s in per_seed])[0] for i in range(2)],
                       "ci95": [list(c) for c in cis]}
     return out
 
@@ -81,8 +80,7 @@ def main(argv=None) -> dict:
     histories = {tag: json.loads((run_dir(NAME, tag) / "eval_history.json").read_text()) for tag in jobs}
     data = {"seeds": args.seeds, "overrides": jobs, "table": table(histories),
             "wall_time_s": [summaries[t]["wall_time_s"] for t in jobs]}
-    _common.RESULTS = args.out
-    _common.write_result(NAME, data, markdown(data, args.seeds))
+    write_result(NAME, data, markdown(data, args.seeds), args.out)
     return data
 
 

@@ -20,8 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import _common  # noqa: E402
-from _common import ROOT  # noqa: E402
+from _common import ROOT, write_result  # noqa: E402
 
 #: the commit that gave each task slot its own random stream (memrl_trl/streams.py): every training trajectory
 #: changed there
@@ -81,8 +80,7 @@ def main(argv=None) -> list[dict]:
     args = p.parse_args(argv)
     rows = [describe(f) for folder in FOLDERS for f in sorted((ROOT / folder).glob("*.json"))
             if f.name != "provenance.json"]
-    _common.RESULTS = args.out
-    _common.write_result("provenance", {"streams_commit": STREAMS, "files": rows}, markdown(rows))
+    write_result("provenance", {"streams_commit": STREAMS, "files": rows}, markdown(rows), args.out)
     return rows
 
 
