@@ -79,3 +79,43 @@ def test_a_published_draw_is_read_from_git():
     assert spec.startswith("HEAD:") and data["seeds"] == list(range(10))
     with pytest.raises(SystemExit, match="cannot read"):
         compare_draws.load("HEAD:no/such/file.json")
+
+
+def test_sweep_rows_are_compared_per_configuration_and_task():
+    def sweep(per_seed_per_task):
+        return {"rows": [{"config": ["inner.steps=16", "policy.hidden=64"], "seeds": [0, 1],
+                          "per_seed_per_task": per_seed_per_task}]}
+    rows = compare_draws.compare(sweep([[0.5, 0.9], [0.6, 0.8]]), sweep([[0.5, 0.9], [0.6, 0.8]]))
+    assert {r["row"] for r in rows} == {"inner.steps=16 policy.hidden=64"}
+    assert [r["column"] for r in rows] == ["task 0", "task 1", "mean over tasks"]
+    assert all(r["identical"] and not r["disagrees"] for r in rows)
+    moved = compare_draws.compare(sweep([[0.5, 0.9], [0.6, 0.8]]), sweep([[0.5, 0.9], [0.6, 0.81]]))
+    assert [r["identical"] for r in moved] == [True, False, False]
+
+
+def test_generalisation_curves_are_compared_at_the_chosen_inner_steps():
+    def page(shift):
+        per_seed = [[0.1 + shift, 0.5 + shift, 0.8], [0.12 + shift, 0.52 + shift, 0.82], [0.11 + shift, 0.49, 0.8]]
+        return {"curves": {"meta-learned w (MEMRL)": {"steps": [0, 1, 2], "per_seed": per_seed,
+                                                      "normalized_return_mean": [0.0, 0.0, 0.0]}}}
+    rows = compare_draws.compare(page(0.0), page(0.3), columns=["k=0", "k=2"])
+    assert [(r["column"], r["disagrees"]) for r in rows] == [("k=0", True), ("k=2", False)]
+    assert {r["quantity"] for r in rows} == {"per_seed"}
+    with pytest.raises(SystemExit, match="columns are labelled like k=0"):
+        compare_draws.compare(page(0.0), page(0.3), columns=["task 0"])
+
+
+def test_theorem1_runs_are_grouped_by_series_and_horizon_with_seeds_as_the_draws():
+    def runs(last):
+        return {"runs": [{"eta": 10.0, "nu": 0.0, "T": 100, "seed": s, "mean_grad_sq": g, "V_final": 2.0 + s,
+                          "grad_sq_final": 0.01} for s, g in enumerate([0.034, 0.033, last])]
+                + [{"eta": 10.0, "nu": 0.0, "T": 30000, "seed": 0, "mean_grad_sq": 0.005, "V_final": 3.0,
+                    "grad_sq_final": 0.001}]}
+    rows = compare_draws.compare(runs(0.032), runs(0.032))
+    assert {r["row"] for r in rows} == {"η=10 ν=0 T=100", "η=10 ν=0 T=30000"}
+    assert all(r["identical"] for r in rows)
+    changed = {(r["row"], r["column"]): r for r in compare_draws.compare(runs(0.032), runs(0.0321))}
+    assert not changed[("η=10 ν=0 T=100", "mean_grad_sq")]["identical"]
+    assert changed[("η=10 ν=0 T=100", "V_final")]["identical"]
+    # one seed: no interval, so it cannot disagree
+    assert changed[("η=10 ν=0 T=30000", "mean_grad_sq")]["old_n"] == 1
