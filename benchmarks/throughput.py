@@ -281,7 +281,8 @@ def markdown(report: dict) -> str:
     extra = "\n".join(notes) + "\n" if notes else ""
     return f"""# Throughput of one MEMRL meta-iteration
 
-Command: `{report['command']}`{' (quick mode: small sizes, few repeats)' if report['quick'] else ''}
+Command: `{report['command']}`{' (quick mode: small sizes, few repeats)' if report['quick'] else ''}; commit
+{report.get('commit', 'not recorded')}.
 
 Machine: {m['cpu']}, {m['cpu_count']} cores, {m['platform']}; torch {m['torch']}, torchrl {m['torchrl']},
 tensordict {m['tensordict']}, gymnasium {m['gymnasium']}; `torch.set_num_threads({report['threads']})`.
@@ -324,8 +325,10 @@ def main(argv=None) -> dict:
     else:
         sizes = {"(a)": (2, 10), "(b)": (64, 100)}
         curve_B, curve_D, reps, big_reps = (1, 4, 16, 64, 256), 10, args.repeats or 7, 2
+    from experiments._common import git_commit
+
     cli = argv if argv is not None else sys.argv[1:]
-    report = {"command": " ".join(["python", "benchmarks/throughput.py", *cli]),
+    report = {"command": " ".join(["python", "benchmarks/throughput.py", *cli]), "commit": git_commit(),
               "quick": args.quick, "threads": args.threads, "machine": _machine(),
               "setting": {"H": H, "K": K, "width": WIDTH, "depth": DEPTH, "size": SIZE, **HYPER},
               "sizes": {}, "curve": {}, "curve_D": curve_D}

@@ -87,7 +87,7 @@ def test_gym_loop_rollouts_follow_the_grid_dynamics(paper_goals):
 def test_quick_throughput_benchmark_writes_json_png_and_markdown(tmp_path):
     stdout, report = run_quick_benchmark("throughput", tmp_path)
     assert "| size | B | D | implementation |" in stdout
-    assert {"machine", "setting", "command", "sizes", "curve", "targets"} <= set(report) and report["quick"]
+    assert {"machine", "setting", "command", "commit", "sizes", "curve", "targets"} <= set(report) and report["quick"]
     impls = {"torchrl/collector", "torchrl/direct", "torchrl/collector+torch-categorical", "pure-torch",
              "gym-per-task"}
     for label in ("(a)", "(b)"):
