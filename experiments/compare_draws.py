@@ -119,6 +119,13 @@ def difference_ci(old: list[float], new: list[float]) -> tuple[float, float, flo
     return diff, diff - half, diff + half
 
 
+def _relative(old: list[float], new: list[float]) -> float | None:
+    """max over seeds of |new − old| / |old|, seed for seed (None unless both have the same seeds, all old ≠ 0)."""
+    if len(old) != len(new) or any(x == 0 for x in old):
+        return None
+    return max(abs(y - x) / abs(x) for x, y in zip(old, new))
+
+
 def compare(old: dict, new: dict, columns: list[str] | None = None) -> list[dict]:
     """Every shared (row, quantity, column), on the goals both files scored (:func:`shared_goals`); ``columns``:
     these column labels only."""
@@ -138,7 +145,7 @@ def compare(old: dict, new: dict, columns: list[str] | None = None) -> list[dict
             out.append({"row": row, "quantity": quantity, "column": label, "old_mean": statistics.fmean(a),
                         "old_n": len(a), "new_mean": statistics.fmean(b), "new_n": len(b), "difference": diff,
                         "difference_ci95": [low, high], "disagrees": not (low <= 0.0 <= high),
-                        "identical": a == b})
+                        "identical": a == b, "relative_difference": _relative(a, b)})
     if not out:
         raise SystemExit(f"no shared column is among --columns {columns}: the columns are labelled like "
                          f"{', '.join(new_t[shared[0]][0][:3])}")
@@ -168,6 +175,11 @@ def markdown(old_spec: str, new_spec: str, old: dict, new: dict, rows: list[dict
     n_bad, n_same = sum(r["disagrees"] for r in rows), sum(r["identical"] for r in rows)
     lines += ["", f"{n_bad} of {len(rows)} comparisons disagree (about {len(rows) / 20:.1f} would by chance alone); "
               f"{n_same} are identical, seed for seed."]
+    rel = [r for r in rows if r["relative_difference"] is not None]
+    if rel:
+        top = max(rel, key=lambda r: r["relative_difference"])
+        lines.append(f"Largest relative difference seed for seed: {top['relative_difference']:.2e} ({top['row']}, "
+                     f"{top['column']}), over the {len(rel)} comparisons with the same seeds and no zero.")
     return "\n".join(lines)
 
 

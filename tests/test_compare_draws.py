@@ -119,3 +119,9 @@ def test_theorem1_runs_are_grouped_by_series_and_horizon_with_seeds_as_the_draws
     assert changed[("η=10 ν=0 T=100", "V_final")]["identical"]
     # one seed: no interval, so it cannot disagree
     assert changed[("η=10 ν=0 T=30000", "mean_grad_sq")]["old_n"] == 1
+
+
+def test_the_largest_relative_difference_is_taken_seed_for_seed():
+    assert compare_draws._relative([2.0, -4.0], [2.2, -4.0]) == pytest.approx(0.1)
+    assert compare_draws._relative([2.0, 0.0], [2.0, 1.0]) is None       # no relative difference to a zero
+    assert compare_draws._relative([2.0], [2.0, 3.0]) is None            # other seeds
