@@ -12,10 +12,12 @@ steps for the others) is reported per task with a 95% confidence interval over s
 against the number of sampled transitions.
 
 ``--setting paper``: ``experiment=paper`` for all (K = 8, β = 0.02, D = 10, α = 0.1 or Reptile's ε = 0.2).
-``--setting tuned``: MEMRL is ``experiment=tuned``; the others get the choices of that preset that apply to
-them (D = 20, width 256, the leave-one-out baseline, Adam on the meta-direction with lr 0.003, the Adam inner
-solver with K = 24 and β = 0.005; MAML needs plain inner steps, so β = 0.02 there). The entropy bonus is a
-term of MEMRL's inner loss only; the baselines' classes do not take it.
+``--setting tuned``: MEMRL is ``experiment=tuned``; the others are ``experiment=tuned algo=<name>``, so they
+inherit every choice of that preset that is not the meta-algorithm's own (its D, width, start, estimator with the
+leave-one-out baseline and the entropy bonus, the Adam inner solver with its K and β) and get Adam on their
+meta-direction at the preset's learning rate. MAML differentiates through plain inner steps, so the preset's
+regime gives it the plain solver (β = 0.02) at the preset's K and no entropy bonus (``conf/regime/tuned/``).
+Every algorithm's batch is checked to hold as many transitions as MEMRL's, so equal batches mean equal samples.
 Writes ``experiments/results/baselines_<setting>.{json,md,png}``.
 """
 
@@ -39,12 +41,31 @@ def overrides_for(algo: str, setting: str) -> list[str]:
         return ["experiment=paper", f"algo={algo}"]
     if algo == "memrl":
         return ["experiment=tuned"]
-    shared = ["experiment=paper", f"algo={algo}", "sampler_backend=direct", "env.num_trajectories=20",
-              "policy.hidden=256", "estimator.baseline=leave_one_out", f"algo.meta_optimizer={ADAM}"]
-    lr = "algo.epsilon=0.003" if algo == "reptile" else "algo.alpha=0.003"
-    inner = (["inner=sgd", "inner.steps=24", "inner.beta=0.02"] if algo == "maml"
-             else ["inner=adam", "inner.steps=24", "inner.beta=0.005"])
-    return [*shared, lr, *inner]
+    # built on the preset itself, not on a copy of its values: a copy went stale when the preset moved to D = 40
+    # and left the baselines with half of MEMRL's samples per batch
+    tuned = compose(["experiment=tuned"])
+    lr = f"algo.epsilon={tuned.algo.alpha}" if algo == "reptile" else f"algo.alpha={tuned.algo.alpha}"
+    # MAML's plain solver (regime/tuned/tuned_maml.yaml) takes sgd.yaml's K = 8; the preset's K keeps the
+    # adaptation data equal
+    steps = [f"inner.steps={tuned.inner.steps}"] if algo == "maml" else []
+    return ["experiment=tuned", f"algo={algo}", f"algo.meta_optimizer={ADAM}", lr, *steps]
+
+
+def transitions_per_batch(overrides: list[str]) -> int:
+    """B·D·H: the transitions of one sampled batch under ``overrides``."""
+    cfg = compose(overrides)
+    return int(cfg.algo.meta_batch_size) * int(cfg.env.num_trajectories) * int(cfg.env.horizon)
+
+
+def check_equal_batches(configs: dict[str, list[str]]) -> int:
+    """The common B·D·H of ``configs`` (name → overrides); raises if they differ, where equal batches would not
+    mean equal sampled transitions."""
+    sizes = {name: transitions_per_batch(o) for name, o in configs.items()}
+    if len(set(sizes.values())) != 1:
+        raise ValueError(f"the algorithms' batches differ in size (B·D·H per algorithm: {sizes}), so scaling "
+                         "iterations by batches would not equalise sampled transitions; give them the same "
+                         "algo.meta_batch_size, env.num_trajectories and env.horizon")
+    return next(iter(sizes.values()))
 
 
 def batches_per_iteration(overrides: list[str]) -> int:
@@ -85,6 +106,7 @@ def main(argv=None) -> dict:
     quick = ["policy.hidden=16", "env.num_trajectories=4"] if args.quick else []
 
     base = {a: [*overrides_for(a, args.setting), *quick] for a in args.algos}
+    per_batch = check_equal_batches({"memrl": [*overrides_for("memrl", args.setting), *quick], **base})
     cost = {a: batches_per_iteration(base[a]) for a in args.algos}
     T_memrl = int(compose(overrides_for("memrl", args.setting)).iterations) // (10 if args.quick else 1)
     c_memrl = cost.get("memrl") or batches_per_iteration([*overrides_for("memrl", args.setting), *quick])
@@ -100,8 +122,6 @@ def main(argv=None) -> dict:
 
     goals = next(iter(summaries.values()))["tasks"]
     goals = [t["goal"] for t in goals]
-    cfg0 = compose(overrides_for("memrl", args.setting))
-    per_batch = int(cfg0.algo.meta_batch_size) * int(cfg0.env.num_trajectories) * int(cfg0.env.horizon)
     table, curves = {}, {}
     for a in args.algos:
         finals = [[t["normalized_adapted_return"] for t in summaries[f"{a}_seed_{s}"]["tasks"]] for s in seeds]

@@ -29,7 +29,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import RESULTS, ci95, compose, mean_std, run_dir, run_trainings, write_result  # noqa: E402
-from baselines import batches_per_iteration, overrides_for  # noqa: E402
+from baselines import batches_per_iteration, check_equal_batches, overrides_for  # noqa: E402
 
 BASELINES = ("reptile", "fomaml", "maml")
 
@@ -77,6 +77,7 @@ def main(argv=None) -> dict:
                  "algo.meta_optimizer={_target_:torch.optim.Adam,_partial_:true}" if cfg.algo.meta_optimizer
                  else "algo.meta_optimizer=null", f"eval_interval={max(1, K * T // 10)}",
                  f"checkpoint_interval={max(1, K * T // 10)}", *quick]
+    check_equal_batches({"memrl": memrl, "multitask": multitask})
     # item 4's baselines: the choices of `baselines.py --setting tuned` that apply to them, on the same split and
     # B, with iterations scaled so that every method samples as many transitions as MEMRL's T iterations
     baselines, iterations, batches = {}, {}, {}
@@ -84,6 +85,7 @@ def main(argv=None) -> dict:
         c_memrl = batches_per_iteration(memrl)
         for a in args.baselines:
             base = [*overrides_for(a, "tuned"), "tasks=uniform", f"algo.meta_batch_size={B}", *quick]
+            check_equal_batches({"memrl": memrl, a: base})
             batches[a] = batches_per_iteration(base)
             iterations[a] = n = max(1, round(T * c_memrl / batches[a]))
             baselines[a] = [*base, f"iterations={n}", "progress=false", f"eval_interval={max(1, n // 10)}",

@@ -232,3 +232,26 @@ def test_reproduce_script_quick(tmp_path):
     assert rows["grid_paper"]["published_seed0"] == pytest.approx(sum(seed0) / len(seed0))
     assert all(r["within_spread"] is None and math.isfinite(r["rerun_seed0"]) for r in rows.values())
     assert "| headline |" in (out / "reproduce_quick.md").read_text()
+
+
+def test_tuned_baselines_share_the_presets_batches_and_adaptation(monkeypatch):
+    """baselines.py --setting tuned (and generalisation.py's baselines) scale iterations by batches, which is fair
+    only if every algorithm's batch is MEMRL's: the baselines take the preset itself, not a copy of its values."""
+    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+    from baselines import ALGOS, check_equal_batches, overrides_for
+
+    memrl = compose_cfg(overrides_for("memrl", "tuned"))
+    cfgs = {a: compose_cfg(overrides_for(a, "tuned")) for a in ALGOS}
+    assert check_equal_batches({a: overrides_for(a, "tuned") for a in ALGOS}) == 2 * 40 * 20
+    for a, cfg in cfgs.items():
+        assert cfg.algo._target_.lower().endswith(a.replace("_", "")), (a, cfg.algo._target_)
+        assert (cfg.env.num_trajectories, cfg.policy.hidden, cfg.env.start) == (
+            memrl.env.num_trajectories, memrl.policy.hidden, memrl.env.start), a
+        assert cfg.estimator.baseline == "leave_one_out" and cfg.algo.meta_optimizer._target_ == "torch.optim.Adam"
+        # equal adaptation data: K inner steps for every algorithm
+        assert cfg.inner.steps == memrl.inner.steps == 24, a
+    # MAML differentiates through plain steps, without the bonus its DiCE surrogate refuses
+    assert cfgs["maml"].inner.optimizer is None and cfgs["maml"].estimator.entropy_coeff == 0.0
+    assert cfgs["reptile"].algo.epsilon == memrl.algo.alpha and cfgs["fomaml"].algo.alpha == memrl.algo.alpha
+    with pytest.raises(ValueError, match="batches differ in size"):
+        check_equal_batches({"memrl": ["experiment=tuned"], "maml": ["experiment=tuned", "env.num_trajectories=20"]})
