@@ -34,6 +34,26 @@ from baselines import batches_per_iteration, check_equal_batches, overrides_for 
 BASELINES = ("reptile", "fomaml", "maml")
 
 
+def _inner_of(cfg) -> str:
+    """The inner solver and estimator of a run's config, in words."""
+    opt = cfg.inner.get("optimizer")
+    solver = "plain ascent" if opt is None else str(opt._target_).rsplit(".", 1)[-1]
+    return (f"{solver}, K = {cfg.inner.steps}, β = {cfg.inner.beta}, entropy bonus {cfg.estimator.entropy_coeff}, "
+            f"D = {cfg.env.num_trajectories}")
+
+
+def _spans(ks: list[int]) -> str:
+    """[1, 2, 3, 7] → "k = 1-3, 7"."""
+    if not ks:
+        return ""
+    runs, start = [], ks[0]
+    for prev, k in zip(ks, [*ks[1:], None]):
+        if k is None or k != prev + 1:
+            runs.append(f"{start}" if start == prev else f"{start}-{prev}")
+            start = k
+    return "k = " + ", ".join(runs)
+
+
 def _evaluate(run: Path, init: str, out: Path, name: str, max_steps: int, repeats: int, extra: list[str]) -> dict:
     from memrl_trl.evaluate import evaluate_run
 
@@ -113,8 +133,8 @@ def main(argv=None) -> dict:
         for a in baselines:
             curves[f"{a} w"].append(_evaluate(run, str(run_dir(name, f"{a}_seed_{s}")), out, f"held_out_{a}",
                                               max_steps, repeats, ev))
-            # the baseline's w adapted the baseline's own way (its inner solver, no proximal term or entropy
-            # bonus): not the fixed protocol above, but what the baseline itself would deliver on these goals
+            # the baseline's w adapted the baseline's own way (its inner solver and estimator, no proximal
+            # term): not the fixed protocol above, but what the baseline itself would deliver on these goals
             own = run_dir(name, f"{a}_seed_{s}")
             curves[f"{a} w, {a}'s own adaptation"].append(_evaluate(own, "run", own / "eval", "held_out_own",
                                                                     max_steps, repeats, ev))
@@ -166,8 +186,12 @@ def main(argv=None) -> dict:
     from_random, from_multitask = above_from(rand), above_from(mt)
     target["memrl_above_random_from_k"] = from_random
     target["memrl_above_multitask_from_k"] = from_multitask
+    own_at_or_above = {}
     for a in baselines:
         target[f"memrl_above_{a}_from_k"] = above_from(agg[f"{a} w"]["normalized_return_mean"])
+        own = agg[f"{a} w, {a}'s own adaptation"]["normalized_return_mean"]
+        own_at_or_above[a] = [k for k in ks[1:] if own[k] >= meta[k]]
+    target["baseline_own_adaptation_at_or_above_memrl_at_k"] = own_at_or_above
     lines += ["", f"MEMRL's curve is above the random initialisation's for every k ≥ {from_random} and above the "
               f"multitask w's for every k ≥ {from_multitask}" + "".join(
                   f", above the {a} w's for every k ≥ {target[f'memrl_above_{a}_from_k']}" for a in baselines)
@@ -183,8 +207,12 @@ def main(argv=None) -> dict:
               "(a flat curve).",
               *(["", "Rows \"<algo> w\" adapt each baseline's w with MEMRL's inner solver (the fixed protocol of "
                  "this table); rows \"<algo> w, <algo>'s own adaptation\" adapt it with that algorithm's own inner "
-                 "steps (plain policy-gradient steps with the same Adam solver, K and β, without the proximal term "
-                 "and the entropy bonus), i.e. what that baseline delivers on its own terms."] if baselines else []),
+                 "steps (policy-gradient steps without the proximal term, with the inner solver, K, β and "
+                 "estimator its run trained with: " + "; ".join(
+                     f"{a}: {_inner_of(compose(baselines[a]))}" for a in baselines) + "), i.e. what that baseline "
+                 "delivers on its own terms. " + " ".join(
+                     f"{a}'s own adaptation is at or above MEMRL's mean curve at "
+                     f"{_spans(own_at_or_above[a]) or 'no k ≥ 1'}." for a in baselines)] if baselines else []),
               "", "Targets of issue 5: " + ", ".join(f"{k}: {'met' if v else 'MISSED'}" for k, v in target.items()
                                                     if isinstance(v, bool)),
               *(["", "Why the meta-learned w starts below the random init at k = 1 (from its unsaturated, near-uniform "

@@ -255,3 +255,11 @@ def test_tuned_baselines_share_the_presets_batches_and_adaptation(monkeypatch):
     assert cfgs["reptile"].algo.epsilon == memrl.algo.alpha and cfgs["fomaml"].algo.alpha == memrl.algo.alpha
     with pytest.raises(ValueError, match="batches differ in size"):
         check_equal_batches({"memrl": ["experiment=tuned"], "maml": ["experiment=tuned", "env.num_trajectories=20"]})
+
+
+def test_generalisation_names_the_ks_as_spans(monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+    from generalisation import _spans
+
+    assert _spans([1, 2, 3, 7, 9, 10]) == "k = 1-3, 7, 9-10"
+    assert _spans([5]) == "k = 5" and _spans([]) == ""
