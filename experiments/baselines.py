@@ -1,7 +1,7 @@
 """Item 4 of issue 5: MEMRL against MAML, FO-MAML, Reptile and multi-task PG at an equal number of samples.
 
     python experiments/baselines.py --setting paper     # every algorithm with the paper's values (~10 min)
-    python experiments/baselines.py --setting tuned     # the tuned preset's shared choices (~1 h on one core)
+    python experiments/baselines.py --setting tuned --workers 2   # the tuned preset's choices (~1.5 h here)
 
 Every algorithm runs on the paper's 3 tasks with the same env, policy, estimator and evaluation; only the
 meta-algorithm changes (``algo=<name>``). Budgets are equal in sampled transitions: an algorithm that draws
