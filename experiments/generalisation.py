@@ -90,12 +90,10 @@ def main(argv=None) -> dict:
     K = int(cfg.inner.steps)
     # the multitask baseline draws one batch per iteration where MEMRL draws K: K·T iterations sample as much
     B = int(cfg.algo.meta_batch_size)
-    multitask = ["experiment=paper", "algo=multitask", "tasks=uniform", f"algo.meta_batch_size={B}",
-                 f"iterations={K * T}", "progress=false",
-                 f"env.num_trajectories={cfg.env.num_trajectories}", f"policy.hidden={cfg.policy.hidden}",
-                 f"estimator.baseline={cfg.estimator.baseline}", f"algo.alpha={cfg.algo.alpha}",
-                 "algo.meta_optimizer={_target_:torch.optim.Adam,_partial_:true}" if cfg.algo.meta_optimizer
-                 else "algo.meta_optimizer=null", f"eval_interval={max(1, K * T // 10)}",
+    # the tuned preset with algo=multitask, as baselines.py builds it (the preset's batch, estimator and Adam on
+    # the meta-direction): a hand copy of those values is what once left the baselines with half the data
+    multitask = [*overrides_for("multitask", "tuned"), "tasks=uniform", f"algo.meta_batch_size={B}",
+                 f"iterations={K * T}", "progress=false", f"eval_interval={max(1, K * T // 10)}",
                  f"checkpoint_interval={max(1, K * T // 10)}", *quick]
     check_equal_batches({"memrl": memrl, "multitask": multitask})
     # item 4's baselines: the choices of `baselines.py --setting tuned` that apply to them, on the same split and
