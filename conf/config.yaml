@@ -56,6 +56,9 @@ sampler_backend: auto      # collector (TorchRL Collector) or direct: the same b
 num_threads: 1             # torch.set_num_threads: the paper-size nets gain nothing from a second thread,
                            # which stalls whenever the other core is busy (benchmarks/results/throughput.md);
                            # null keeps torch's default
+keep_freed_memory: true    # glibc keeps freed memory for reuse (mallopt), so the large tensors of every iteration
+                           # are not page-faulted in anew: the same numbers, faster (memrl_trl/allocator.py,
+                           # docs/benchmarks.md); false leaves malloc as it is. Process-wide, like num_threads
 trust_targets: []          # modules of yours (or single targets) that the saved config of a run this command resumes
                            # may name, beyond memrl_trl, torch.optim/nn/distributions, torchrl and tensordict
                            # (memrl_trl/trust.py); e.g. 'trust_targets=[mymodule]'. Read from this command only,

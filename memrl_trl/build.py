@@ -25,6 +25,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from tensordict import TensorDict, TensorDictBase
 
 from memrl_trl.adaptation.sampling import TrajectorySampler, choose_backend
+from memrl_trl.allocator import keep_freed_memory
 from memrl_trl.distributed import TaskShard
 from memrl_trl.envs.family import SupportsExactModel, env_facts
 from memrl_trl.envs.transforms import transformed_family_env
@@ -288,6 +289,8 @@ def assemble(cfg: DictConfig, shard: TaskShard) -> RunComponents:
     """:func:`build` for a config already checked, with this process's ``shard`` of ``algo.meta_batch_size``."""
     if cfg.get("num_threads"):
         torch.set_num_threads(int(cfg.num_threads))
+    if cfg.get("keep_freed_memory", False):
+        keep_freed_memory()      # glibc reuses each iteration's large blocks without page faults (memrl_trl/allocator)
     torch.manual_seed(cfg.seed)
     tasks = _instantiate(cfg.tasks)
     make_env = env_factory(cfg.env)

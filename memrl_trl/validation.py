@@ -93,7 +93,8 @@ def check_run_config(cfg: DictConfig) -> None:
     with ``num_trajectories`` and ``horizon``), ``eval_interval``, ``checkpoint_interval``,
     ``adapted_return_interval`` (integers >= 1), ``seed`` (an integer in [0, 2^31 - 1]), ``gamma`` (in (0, 1]),
     ``num_threads`` (null or an integer >= 1), ``dist_timeout`` (a number of seconds > 0),
-    ``device`` and ``env.device`` (cpu, cuda, cuda:<i>), ``resume``, ``progress``, ``exact`` (booleans),
+    ``device`` and ``env.device`` (cpu, cuda, cuda:<i>), ``resume``, ``progress``, ``exact``, ``keep_freed_memory``
+    (booleans),
     ``on_nonfinite`` (stop or skip), ``trust_targets`` (a list of dotted names), ``algo.meta_batch_size`` (an
     integer >= 1), ``inner.steps`` (an integer >= 1), ``inner.beta`` (finite, > 0, at most :data:`MAX_STEP_SIZE`,
     as ``algo.alpha``), ``inner.nu`` (finite, >= 0), every number under ``algo``, ``inner`` and ``env`` (finite),
@@ -141,7 +142,7 @@ def check_run_config(cfg: DictConfig) -> None:
     if "dist_timeout" in cfg and not _real("dist_timeout (seconds)", cfg.dist_timeout) > 0:
         raise ConfigError(f"dist_timeout (seconds a process of a torchrun job waits for the others) must be > 0; "
                           f"got {cfg.dist_timeout!r}.")
-    for key in ("resume", "progress", "exact"):
+    for key in ("resume", "progress", "exact", "keep_freed_memory"):
         if key in cfg:
             _boolean(key, cfg[key])
     on_nonfinite = cfg.get("on_nonfinite", "stop")
