@@ -23,7 +23,9 @@ the sampling from the gradient work. A ``whole train() loop`` row runs ``trainer
 (the peers' estimator and init) at the same [B, D] and K for ``--loop-iterations`` iterations (3 runs): its
 transitions/s are over the loop, with the evaluations and the final figures and summary timed apart. β = 1e-4,
 λ = 1, α = 0.1, baseline ``"none"`` elsewhere: the values set the arithmetic, not the speed (every implementation
-does the same operations whatever they are).
+does the same operations whatever they are). Every row runs with glibc keeping freed memory for reuse
+(``memrl_trl.allocator.keep_freed_memory``, which ``train()`` applies by default), set once at the start; ``--malloc
+system`` runs every row with glibc's own malloc instead.
 
 The throughput of pytorch-maml-rl's whole pipeline on this task, about 13k transitions/s, is quoted as a
 constant: it was measured earlier by the team on this machine, not by this script.
@@ -33,6 +35,7 @@ Usage::
     python benchmarks/point_nav.py            # the issue's size, about a minute on 2 cores
     python benchmarks/point_nav.py --quick    # small B and D, few repeats, seconds (the test runs it)
     python benchmarks/point_nav.py --K 8      # more inner steps
+    python benchmarks/point_nav.py --malloc system   # glibc's own malloc in every row
 
 It prints a table and writes ``point_nav.json``, ``point_nav.png`` and ``point_nav.md`` under ``--out`` (default
 ``benchmarks/results``). Wall-clock medians are the headline numbers; CPU-time medians are recorded too, since on
@@ -58,6 +61,7 @@ import torch  # noqa: E402
 
 from benchmarks import scaling, throughput  # noqa: E402
 from benchmarks.loops_point import PureTorchPointMEMRL, point_policy_params  # noqa: E402
+from memrl_trl.allocator import keep_freed_memory  # noqa: E402
 from memrl_trl.adaptation import ProximalAscent, TrajectorySampler  # noqa: E402
 from memrl_trl.envs import PointNavigationEnv  # noqa: E402
 from memrl_trl.meta import MEMRL  # noqa: E402
@@ -180,7 +184,7 @@ def time_calls(built: dict[str, Bench], repeats: int, transitions: int) -> dict[
     return out
 
 
-def whole_loop(B: int, D: int, K: int, iterations: int, repeats: int) -> dict:
+def whole_loop(B: int, D: int, K: int, iterations: int, repeats: int, keep_memory: bool = True) -> dict:
     """``trainer.train`` on ``experiment=point_nav`` (the peers' estimator, their init) at [B, D], K inner steps,
     ``iterations`` meta-iterations: the median over ``repeats`` runs of the loop's time, which is the call's wall
     time less its evaluations (t = 0 and the last, on 100 held-out goals) and its final checkpoint, figures and
@@ -195,7 +199,7 @@ def whole_loop(B: int, D: int, K: int, iterations: int, repeats: int) -> dict:
     cfg = compose_config("experiment=point_nav", "transitions=null", f"iterations={iterations}",
                          f"eval_interval={iterations}", "progress=false", "logger=none", f"inner.steps={K}",
                          f"algo.meta_batch_size={B}", f"env.num_trajectories={D}",
-                         f"num_threads={torch.get_num_threads()}")
+                         f"num_threads={torch.get_num_threads()}", f"keep_freed_memory={str(keep_memory).lower()}")
     spent = {"evaluate": 0.0, "finish": 0.0}
 
     def timed(name, method):
@@ -383,7 +387,9 @@ Command: `{report['command']}` (commit {report.get('commit', 'unknown')}){' (qui
                                                                             if report['quick'] else ''}
 
 Machine: {m['cpu']}, {m['cpu_count']} cores, {m['platform']}; torch {m['torch']}, torchrl {m['torchrl']},
-tensordict {m['tensordict']}; `torch.set_num_threads({report['threads']})`. Load average {m['loadavg_start'][0]:.1f}
+tensordict {m['tensordict']}; `torch.set_num_threads({report['threads']})`; glibc keeps freed memory for reuse
+(`memrl_trl.allocator.keep_freed_memory`, train()'s default) in every row: {report.get('keep_freed_memory', False)}.
+Load average {m['loadavg_start'][0]:.1f}
 at the start, {report['loadavg_end'][0]:.1f} at the end: on a shared machine read the ratios, measured interleaved
 in one run, before the absolute numbers. Medians of wall-clock time over {s['repeats']} interleaved repeats; "CPU ms"
 is the median process CPU time (with one thread, what the wall time would be on an idle core).
@@ -417,12 +423,17 @@ def main(argv=None) -> dict:
     p.add_argument("--K", type=int, default=2, help="inner steps per meta-iteration (default 2)")
     p.add_argument("--threads", type=int, default=1, help="torch.set_num_threads for the run (default 1)")
     p.add_argument("--repeats", type=int, default=None)
+    p.add_argument("--malloc", choices=("keep", "system"), default="keep",
+                   help="keep (default): memrl_trl.allocator.keep_freed_memory() for every row, as train() applies "
+                        "it by default; system: glibc's own malloc for every row (keep_freed_memory=false)")
     p.add_argument("--loop-iterations", type=int, default=20,
                    help="meta-iterations of each whole train() run (default 20; 3 runs)")
     args = p.parse_args(argv)
     if args.K < 1:
         p.error(f"--K must be >= 1; got {args.K}")
     torch.set_num_threads(args.threads)
+    # process-wide and not undone, so set once before any row: every row then runs with the same malloc
+    keep_memory = args.malloc == "keep" and keep_freed_memory()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     B, D, reps = (4, 5, args.repeats or 3) if args.quick else (20, 20, args.repeats or 11)
@@ -430,7 +441,7 @@ def main(argv=None) -> dict:
     cli = argv if argv is not None else sys.argv[1:]
     report = {"command": " ".join(["python", "benchmarks/point_nav.py", *cli]), "commit": scaling.commit(),
               "quick": args.quick,
-              "threads": args.threads, "machine": _machine(),
+              "threads": args.threads, "keep_freed_memory": keep_memory, "machine": _machine(),
               "setting": {"B": B, "D": D, "H": H, "K": K, "width": WIDTH, "depth": DEPTH, "repeats": reps,
                           "transitions_per_iteration": K * B * D * H, **HYPER},
               "quoted": PYTORCH_MAML_RL}
@@ -440,7 +451,7 @@ def main(argv=None) -> dict:
     report["sampling"] = time_calls({i: build_sampling(i, B, D) for i in SAMPLING}, reps, B * D * H)
     iterations = 3 if args.quick else args.loop_iterations
     print(f"whole train() loop: {iterations} iterations ...", flush=True)
-    report["whole_loop"] = whole_loop(B, D, K, iterations, 1 if args.quick else 3)
+    report["whole_loop"] = whole_loop(B, D, K, iterations, 1 if args.quick else 3, keep_memory)
     report["floor"] = matmul_floor(B, D, K)
     report["drift"] = parameter_drift(B, D, K)
     pure = report["results"]["pure-torch"]["ms"]
