@@ -14,14 +14,17 @@ load of a shared machine hits every implementation alike):
 * ``torchrl/direct+linear-baseline+normalized`` — the project with ``baseline="linear"`` and
   ``normalize_advantages=True`` (the point_nav experiment preset's estimator), to show what the baseline fit
   costs; it has no pure-torch counterpart;
-* ``pure-torch/reuse-rollout-mean`` and ``pure-torch/tanh-as-sigmoid`` — what two changes the pipeline does not
-  make would buy, measured on the pure-torch loop: the estimator reusing the rollout's means (their graph kept)
-  instead of a second forward pass over all states, and tanh computed as 2σ(2x) - 1 (other floats).
+* ``torchrl/direct+fast-tanh`` — ``torchrl/direct`` with the policy's ``activation="fast_tanh"``
+  (:mod:`memrl_trl.modules.fast_tanh`: 2σ(2x) - 1 with tanh's backward; other floats);
+* ``pure-torch/reuse-rollout-mean`` and ``pure-torch/tanh-as-sigmoid`` — what two changes would buy, measured on the
+  pure-torch loop: the estimator reusing the rollout's means (their graph kept) instead of a second forward pass
+  over all states (the pipeline does not make it), and tanh computed as 2σ(2x) - 1 by plain autograd.
 
 A ``sampling only`` block times one batch of the direct sampler against the pure-torch rollout, which separates
 the sampling from the gradient work. A ``whole train() loop`` row runs ``trainer.train`` on ``experiment=point_nav``
-(the peers' estimator and init) at the same [B, D] and K for ``--loop-iterations`` iterations (3 runs): its
-transitions/s are over the loop, with the evaluations and the final figures and summary timed apart. β = 1e-4,
+(the peers' estimator and init) at the same [B, D] and K for ``--loop-iterations`` iterations (3 runs), and a second
+one with ``policy.activation=fast_tanh``: their transitions/s are over the loop, with the evaluations and the final
+figures and summary timed apart. β = 1e-4,
 λ = 1, α = 0.1, baseline ``"none"`` elsewhere: the values set the arithmetic, not the speed (every implementation
 does the same operations whatever they are). Every row runs with glibc keeping freed memory for reuse
 (``memrl_trl.allocator.keep_freed_memory``, which ``train()`` applies by default), set once at the start; ``--malloc
@@ -61,8 +64,8 @@ import torch  # noqa: E402
 
 from benchmarks import scaling, throughput  # noqa: E402
 from benchmarks.loops_point import PureTorchPointMEMRL, point_policy_params  # noqa: E402
-from memrl_trl.allocator import keep_freed_memory  # noqa: E402
 from memrl_trl.adaptation import ProximalAscent, TrajectorySampler  # noqa: E402
+from memrl_trl.allocator import keep_freed_memory  # noqa: E402
 from memrl_trl.envs import PointNavigationEnv  # noqa: E402
 from memrl_trl.meta import MEMRL  # noqa: E402
 from memrl_trl.modules.gaussian import make_gaussian_policy  # noqa: E402
@@ -75,9 +78,9 @@ HYPER = dict(beta=1e-4, lam=1.0, alpha=0.1, gamma=0.99)   # small enough that w 
 VARIANTS = {"pure-torch/reuse-rollout-mean": {"reuse_rollout_mean": True},
             "pure-torch/tanh-as-sigmoid": {"activation": "sigmoid"}}
 IMPLS = ("torchrl/direct", "torchrl/collector", "pure-torch", "torchrl/direct+linear-baseline+normalized",
-         *VARIANTS)
+         "torchrl/direct+fast-tanh", *VARIANTS)
 SAMPLING = ("torchrl/direct", "pure-torch")
-COLORS = dict(zip(IMPLS, ("tab:orange", "tab:blue", "tab:green", "tab:purple", "tab:olive", "tab:cyan")))
+COLORS = dict(zip(IMPLS, ("tab:orange", "tab:blue", "tab:green", "tab:purple", "tab:red", "tab:olive", "tab:cyan")))
 TARGETS = {"transitions_per_s": 1.0e6, "vs_pure": 1.3}
 #: quoted, not measured by this script
 PYTORCH_MAML_RL = {"name": "pytorch-maml-rl (whole pipeline)", "transitions_per_s": 13_000,
@@ -90,9 +93,9 @@ def _tasks(B: int, seed: int = 0):
         B, torch.Generator().manual_seed(seed))
 
 
-def _actor():
-    return make_gaussian_policy(obs_dim=2, action_dim=2, hidden=WIDTH, depth=DEPTH, activation="tanh", init_std=1.0,
-                                distribution="normal", seed=0)
+def _actor(activation: str = "tanh"):
+    return make_gaussian_policy(obs_dim=2, action_dim=2, hidden=WIDTH, depth=DEPTH, activation=activation,
+                                init_std=1.0, distribution="normal", seed=0)
 
 
 @dataclass
@@ -111,7 +114,7 @@ def _all_finite(tensors) -> bool:
 
 def build(impl: str, B: int, D: int, K: int) -> Bench:
     """``impl``'s meta-iteration at batch [B, D]: ``run()`` is one ``step``, ``reset()`` restores the initial w."""
-    tasks, actor = _tasks(B), _actor()
+    tasks, actor = _tasks(B), _actor("fast_tanh" if impl.endswith("fast-tanh") else "tanh")
     if impl.startswith("torchrl"):
         linear = impl.endswith("linear-baseline+normalized")
         env = PointNavigationEnv(num_tasks=B, num_trajectories=D, horizon=H, seed=0)
@@ -184,7 +187,8 @@ def time_calls(built: dict[str, Bench], repeats: int, transitions: int) -> dict[
     return out
 
 
-def whole_loop(B: int, D: int, K: int, iterations: int, repeats: int, keep_memory: bool = True) -> dict:
+def whole_loop(B: int, D: int, K: int, iterations: int, repeats: int, keep_memory: bool = True,
+               activation: str = "tanh") -> dict:
     """``trainer.train`` on ``experiment=point_nav`` (the peers' estimator, their init) at [B, D], K inner steps,
     ``iterations`` meta-iterations: the median over ``repeats`` runs of the loop's time, which is the call's wall
     time less its evaluations (t = 0 and the last, on 100 held-out goals) and its final checkpoint, figures and
@@ -199,7 +203,8 @@ def whole_loop(B: int, D: int, K: int, iterations: int, repeats: int, keep_memor
     cfg = compose_config("experiment=point_nav", "transitions=null", f"iterations={iterations}",
                          f"eval_interval={iterations}", "progress=false", "logger=none", f"inner.steps={K}",
                          f"algo.meta_batch_size={B}", f"env.num_trajectories={D}",
-                         f"num_threads={torch.get_num_threads()}", f"keep_freed_memory={str(keep_memory).lower()}")
+                         f"num_threads={torch.get_num_threads()}", f"keep_freed_memory={str(keep_memory).lower()}",
+                         f"policy.activation={activation}")
     spent = {"evaluate": 0.0, "finish": 0.0}
 
     def timed(name, method):
@@ -289,11 +294,12 @@ def table(report: dict) -> str:
             ratio = f"{r['ms'] / pure['ms']:.2f}×" if pure else ""
             lines.append(f"| {label} | {impl} | {r['ms']:.1f} | {r['cpu_ms']:.1f} | "
                          f"{_fmt_rate(r['transitions_per_s'])} | {ratio} |")
-    w = report.get("whole_loop")
-    if w:
-        lines.append(f"| whole train() loop, {w['iterations']} iterations (per iteration) | experiment=point_nav "
-                     f"(peers' estimator); evaluation {w['evaluation_s']:.1f} s and final outputs "
-                     f"{w['finish_s']:.1f} s apart | {w['ms']:.1f} | | {_fmt_rate(w['transitions_per_s'])} | |")
+    for key, policy in (("whole_loop", ""), ("whole_loop_fast_tanh", " policy.activation=fast_tanh")):
+        w = report.get(key)
+        if w:
+            lines.append(f"| whole train() loop, {w['iterations']} iterations (per iteration) | experiment=point_nav"
+                         f"{policy} (peers' estimator); evaluation {w['evaluation_s']:.1f} s and final outputs "
+                         f"{w['finish_s']:.1f} s apart | {w['ms']:.1f} | | {_fmt_rate(w['transitions_per_s'])} | |")
     f = report["floor"]
     lines.append(f"| meta-iteration (K={s['K']}) | matmul floor ({f['gflops']:.0f} GFLOP/s) | {f['ms']:.1f} | | "
                  f"{_fmt_rate(f['transitions_per_s'])} | |")
@@ -452,6 +458,7 @@ def main(argv=None) -> dict:
     iterations = 3 if args.quick else args.loop_iterations
     print(f"whole train() loop: {iterations} iterations ...", flush=True)
     report["whole_loop"] = whole_loop(B, D, K, iterations, 1 if args.quick else 3, keep_memory)
+    report["whole_loop_fast_tanh"] = whole_loop(B, D, K, iterations, 1 if args.quick else 3, keep_memory, "fast_tanh")
     report["floor"] = matmul_floor(B, D, K)
     report["drift"] = parameter_drift(B, D, K)
     pure = report["results"]["pure-torch"]["ms"]

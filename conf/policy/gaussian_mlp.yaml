@@ -8,7 +8,7 @@ action_high: ???
 obs_scale: ???         # the observation spec's largest |bound| (1 for an unbounded observation)
 hidden: 64             # 64 x 64 as in pytorch-maml-rl's 2-D navigation
 depth: 2
-activation: tanh
+activation: tanh       # or fast_tanh (2σ(2x) - 1: faster on some CPUs, other floats), relu, elu, silu
 init: default          # default: torch's nn.Linear init; xavier: xavier-uniform weights, zero biases (pytorch-maml-rl)
 init_std: 1.0          # initial standard deviation (pytorch-maml-rl: 1.0)
 distribution: normal   # normal: a ~ N(μ, σ²), clipped by the env (log-probs of the unclipped sample);

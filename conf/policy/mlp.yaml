@@ -5,5 +5,5 @@ obs_dim: ???           # the observation size (2 on the grid)
 obs_scale: ???         # the observation spec's largest |bound| (the grid's half-width): inputs scaled to [-1, 1]
 hidden: 64             # open in the paper
 depth: 2               # the paper's 2 hidden layers
-activation: tanh
+activation: tanh       # or fast_tanh (2σ(2x) - 1: faster on some CPUs, other floats), relu, elu, silu
 distribution: inverse_cdf   # the softmax π sampled by inverse CDF (fast); "torch": torch's Categorical, the same π

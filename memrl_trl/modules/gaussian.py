@@ -45,7 +45,7 @@ class GaussianPolicyNetwork(nn.Module):
         obs_scale: observations are divided by this before the MLP (e.g. the arena's half-width).
         hidden: width of each hidden layer.
         depth: number of hidden layers.
-        activation: ``tanh``, ``relu``, ``elu`` or ``silu``.
+        activation: ``tanh``, ``fast_tanh`` (:mod:`memrl_trl.modules.fast_tanh`), ``relu``, ``elu`` or ``silu``.
         init_std: initial σ in every action dim (log σ starts at ``log(init_std)``).
         min_std: σ is floored here (log σ clamped at ``log(min_std)``, as pytorch-maml-rl does) so that the
             log-density stays finite when the inner steps shrink σ; 0 disables the floor.

@@ -19,12 +19,14 @@ from torchrl.data import Categorical as CategoricalSpec
 from torchrl.modules import ProbabilisticActor
 
 from memrl_trl.modules.distributions import InverseCDFCategorical
+from memrl_trl.modules.fast_tanh import FastTanh, fast_tanh
 
 __all__ = ["DISTRIBUTIONS", "TaskBatchedLinear", "PolicyNetwork", "TabularSoftmaxNetwork", "make_policy",
            "make_tabular_policy", "stack_params"]
 
-_ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
-_ACTIVATION_FNS = {"tanh": torch.tanh, "relu": torch.relu, "elu": nn.functional.elu, "silu": nn.functional.silu}
+_ACTIVATIONS = {"tanh": nn.Tanh, "fast_tanh": FastTanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
+_ACTIVATION_FNS = {"tanh": torch.tanh, "fast_tanh": fast_tanh, "relu": torch.relu, "elu": nn.functional.elu,
+                   "silu": nn.functional.silu}
 
 
 class TaskBatchedLinear(nn.Linear):
@@ -61,7 +63,8 @@ class PolicyNetwork(nn.Module):
         obs_scale: coordinates are divided by this (the grid half-width) so inputs lie in [-1, 1].
         hidden: width of each hidden layer.
         depth: number of hidden layers (the paper's MLP has 2).
-        activation: ``tanh``, ``relu``, ``elu`` or ``silu``.
+        activation: ``tanh``, ``fast_tanh`` (tanh as 2σ(2x) − 1, faster where ``torch.tanh`` is slow; other
+            floats, :mod:`memrl_trl.modules.fast_tanh`), ``relu``, ``elu`` or ``silu``.
         obs_dim: input size (2 for (x, y)).
     """
 

@@ -1,5 +1,7 @@
 """The point-navigation benchmark compares like with like: its pure-torch loop is the project's algorithm."""
 
+import platform
+
 import pytest
 import torch
 
@@ -130,8 +132,8 @@ def test_quick_point_nav_benchmark_writes_json_png_and_markdown(tmp_path):
     assert {"machine", "setting", "command", "commit", "results", "sampling", "ratios", "targets", "floor",
             "quoted"} <= set(report) and report["quick"]
     assert set(report["results"]) == {"torchrl/direct", "torchrl/collector", "pure-torch",
-                                      "torchrl/direct+linear-baseline+normalized", "pure-torch/reuse-rollout-mean",
-                                      "pure-torch/tanh-as-sigmoid"}
+                                      "torchrl/direct+linear-baseline+normalized", "torchrl/direct+fast-tanh",
+                                      "pure-torch/reuse-rollout-mean", "pure-torch/tanh-as-sigmoid"}
     assert set(report["sampling"]) == {"torchrl/direct", "pure-torch"}
     s = report["setting"]
     assert s["H"] == 100 and s["K"] == 2 and s["transitions_per_iteration"] == s["K"] * s["B"] * s["D"] * s["H"]
@@ -143,12 +145,14 @@ def test_quick_point_nav_benchmark_writes_json_png_and_markdown(tmp_path):
     assert [t["target"] for t in report["targets"]] == ["transitions/s", "time / pure-torch"]
     assert all(isinstance(t["met"], bool) for t in report["targets"])
     assert report["quoted"]["transitions_per_s"] == 13_000 and "not by this script" in report["quoted"]["source"]
-    loop = report["whole_loop"]                 # train() on experiment=point_nav at the quick [B, D], 3 iterations
-    assert loop["transitions"] == loop["iterations"] * s["K"] * s["B"] * s["D"] * s["H"]
-    for run in loop["runs"]:
-        assert 0 < run["loop_s"] < run["wall_s"] and run["evaluation_s"] > 0 and run["finish_s"] > 0
-        assert run["loop_s"] == pytest.approx(run["wall_s"] - run["evaluation_s"] - run["finish_s"])
-    assert loop["transitions_per_s"] == pytest.approx(loop["transitions"] / loop["runs"][0]["loop_s"])
+    # the default --malloc keep takes effect where the C library is glibc
+    assert report["keep_freed_memory"] is (platform.libc_ver()[0] == "glibc")
+    for loop in (report["whole_loop"], report["whole_loop_fast_tanh"]):   # train() at the quick [B, D], 3 iterations
+        assert loop["transitions"] == loop["iterations"] * s["K"] * s["B"] * s["D"] * s["H"]
+        for run in loop["runs"]:
+            assert 0 < run["loop_s"] < run["wall_s"] and run["evaluation_s"] > 0 and run["finish_s"] > 0
+            assert run["loop_s"] == pytest.approx(run["wall_s"] - run["evaluation_s"] - run["finish_s"])
+        assert loop["transitions_per_s"] == pytest.approx(loop["transitions"] / loop["runs"][0]["loop_s"])
     assert "whole train() loop" in stdout
     assert (tmp_path / "point_nav.png").read_bytes()[:4] == b"\x89PNG"
     md = (tmp_path / "point_nav.md").read_text()
