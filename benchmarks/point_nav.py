@@ -22,11 +22,11 @@ load of a shared machine hits every implementation alike):
 
 A ``sampling only`` block times one batch of the direct sampler against the pure-torch rollout, which separates
 the sampling from the gradient work. A ``whole train() loop`` row runs ``trainer.train`` on ``experiment=point_nav``
-(the peers' estimator and init) at the same [B, D] and K for ``--loop-iterations`` iterations (3 runs), and a second
-one with ``policy.activation=fast_tanh``: their transitions/s are over the loop, with the evaluations and the final
-figures and summary timed apart. β = 1e-4,
-λ = 1, α = 0.1, baseline ``"none"`` elsewhere: the values set the arithmetic, not the speed (every implementation
-does the same operations whatever they are). Every row runs with glibc keeping freed memory for reuse
+(the peers' estimator and init) at the same [B, D] and K for ``--loop-iterations`` iterations, and a second one with
+``policy.activation=fast_tanh``, alternating, 3 runs each: their transitions/s are over the loop, with the
+evaluations and the final figures and summary timed apart. β = 1e-4, λ = 1, α = 0.1, baseline ``"none"``
+elsewhere: the values set the arithmetic, not the speed (every implementation does the same operations whatever
+they are). Every row runs with glibc keeping freed memory for reuse
 (``memrl_trl.allocator.keep_freed_memory``, which ``train()`` applies by default), set once at the start; ``--malloc
 system`` runs every row with glibc's own malloc instead.
 
@@ -187,24 +187,30 @@ def time_calls(built: dict[str, Bench], repeats: int, transitions: int) -> dict[
     return out
 
 
-def whole_loop(B: int, D: int, K: int, iterations: int, repeats: int, keep_memory: bool = True,
-               activation: str = "tanh") -> dict:
+#: the policy activations the whole-loop rows train with, alternating (report keys "whole_loop" and "whole_loop_<name>")
+LOOP_ACTIVATIONS = ("tanh", "fast_tanh")
+
+
+def whole_loops(B: int, D: int, K: int, iterations: int, repeats: int, keep_memory: bool = True) -> dict:
     """``trainer.train`` on ``experiment=point_nav`` (the peers' estimator, their init) at [B, D], K inner steps,
-    ``iterations`` meta-iterations: the median over ``repeats`` runs of the loop's time, which is the call's wall
-    time less its evaluations (t = 0 and the last, on 100 held-out goals) and its final checkpoint, figures and
-    summary, each reported apart. Everything else a run does is in the loop: sampling, the inner and meta steps, the
-    progress and metrics bookkeeping, the checkpoints in between (``checkpoint_interval`` = 10)."""
+    ``iterations`` meta-iterations, once per activation of :data:`LOOP_ACTIVATIONS` per round (alternating, so that
+    the load of a shared machine hits both alike), ``repeats`` rounds. For each activation: the median over its runs
+    of the loop's time, which is the call's wall time less its evaluations (t = 0 and the last, on 100 held-out goals)
+    and its final checkpoint, figures and summary, each reported apart. Everything else a run does is in the loop:
+    sampling, the inner and meta steps, the progress and metrics bookkeeping, the checkpoints in between
+    (``checkpoint_interval`` = 10)."""
     import tempfile
 
     from memrl_trl import run_state
     from memrl_trl.cli import compose_config
     from memrl_trl.trainer import train
 
-    cfg = compose_config("experiment=point_nav", "transitions=null", f"iterations={iterations}",
-                         f"eval_interval={iterations}", "progress=false", "logger=none", f"inner.steps={K}",
-                         f"algo.meta_batch_size={B}", f"env.num_trajectories={D}",
-                         f"num_threads={torch.get_num_threads()}", f"keep_freed_memory={str(keep_memory).lower()}",
-                         f"policy.activation={activation}")
+    cfgs = {act: compose_config("experiment=point_nav", "transitions=null", f"iterations={iterations}",
+                                f"eval_interval={iterations}", "progress=false", "logger=none", f"inner.steps={K}",
+                                f"algo.meta_batch_size={B}", f"env.num_trajectories={D}",
+                                f"num_threads={torch.get_num_threads()}",
+                                f"keep_freed_memory={str(keep_memory).lower()}", f"policy.activation={act}")
+            for act in LOOP_ACTIVATIONS}
     spent = {"evaluate": 0.0, "finish": 0.0}
 
     def timed(name, method):
@@ -217,28 +223,32 @@ def whole_loop(B: int, D: int, K: int, iterations: int, repeats: int, keep_memor
         return call
 
     originals = {name: getattr(run_state.Run, name) for name in spent}
-    runs = []
+    runs: dict[str, list[dict]] = {act: [] for act in cfgs}
     try:
         for name, method in originals.items():
             setattr(run_state.Run, name, timed(name, method))
         for _ in range(repeats):
-            spent.update(evaluate=0.0, finish=0.0)
-            with tempfile.TemporaryDirectory() as out:
-                t0 = time.perf_counter()
-                summary = train(cfg, out)
-                wall = time.perf_counter() - t0
-            runs.append({"wall_s": wall, "evaluation_s": spent["evaluate"], "finish_s": spent["finish"],
-                         "loop_s": wall - spent["evaluate"] - spent["finish"],
-                         "transitions": summary["train_transitions"]})
+            for act, cfg in cfgs.items():
+                spent.update(evaluate=0.0, finish=0.0)
+                with tempfile.TemporaryDirectory() as out:
+                    t0 = time.perf_counter()
+                    summary = train(cfg, out)
+                    wall = time.perf_counter() - t0
+                runs[act].append({"wall_s": wall, "evaluation_s": spent["evaluate"], "finish_s": spent["finish"],
+                                  "loop_s": wall - spent["evaluate"] - spent["finish"],
+                                  "transitions": summary["train_transitions"]})
     finally:
         for name, method in originals.items():
             setattr(run_state.Run, name, method)
-    loop = statistics.median(r["loop_s"] for r in runs)
-    transitions = runs[0]["transitions"]
-    return {"iterations": iterations, "repeats": repeats, "transitions": transitions, "ms": 1e3 * loop / iterations,
-            "transitions_per_s": transitions / loop,
-            "evaluation_s": statistics.median(r["evaluation_s"] for r in runs),
-            "finish_s": statistics.median(r["finish_s"] for r in runs), "runs": runs}
+    report = {}
+    for act, rs in runs.items():
+        loop, transitions = statistics.median(r["loop_s"] for r in rs), rs[0]["transitions"]
+        report["whole_loop" if act == "tanh" else f"whole_loop_{act}"] = {
+            "activation": act, "iterations": iterations, "repeats": repeats, "transitions": transitions,
+            "ms": 1e3 * loop / iterations, "transitions_per_s": transitions / loop,
+            "evaluation_s": statistics.median(r["evaluation_s"] for r in rs),
+            "finish_s": statistics.median(r["finish_s"] for r in rs), "runs": rs}
+    return report
 
 
 def matmul_floor(B: int, D: int, K: int, repeats: int = 5) -> dict:
@@ -457,8 +467,7 @@ def main(argv=None) -> dict:
     report["sampling"] = time_calls({i: build_sampling(i, B, D) for i in SAMPLING}, reps, B * D * H)
     iterations = 3 if args.quick else args.loop_iterations
     print(f"whole train() loop: {iterations} iterations ...", flush=True)
-    report["whole_loop"] = whole_loop(B, D, K, iterations, 1 if args.quick else 3, keep_memory)
-    report["whole_loop_fast_tanh"] = whole_loop(B, D, K, iterations, 1 if args.quick else 3, keep_memory, "fast_tanh")
+    report.update(whole_loops(B, D, K, iterations, 1 if args.quick else 3, keep_memory))
     report["floor"] = matmul_floor(B, D, K)
     report["drift"] = parameter_drift(B, D, K)
     pure = report["results"]["pure-torch"]["ms"]

@@ -32,7 +32,8 @@ def test_fast_tanh_backward_is_tanhs_formula_and_twice_differentiable():
     g = torch.randn(101, generator=torch.Generator().manual_seed(0))
     y = fast_tanh(x)
     (grad,) = torch.autograd.grad(y, x, g)
-    assert torch.equal(grad, g * (1 - y.detach() ** 2))                      # one node: g·(1 − y²)
+    assert torch.equal(grad, torch.ops.aten.tanh_backward(g, y.detach()))   # tanh's backward at y: g·(1 − y²)
+    torch.testing.assert_close(grad, g * (1 - y.detach() ** 2))
     xt = x.detach().clone().requires_grad_()
     (ref,) = torch.autograd.grad(torch.tanh(xt), xt, g)
     torch.testing.assert_close(grad, ref, rtol=0, atol=4 * BOUND * g.abs().max().item())
@@ -48,7 +49,7 @@ def test_fast_tanh_under_no_grad_vmap_and_func_grad():
     assert torch.equal(plain, fast_tanh(x.clone().requires_grad_()).detach())   # the same floats with a graph
     assert torch.equal(torch.func.vmap(fast_tanh)(x), plain)
     grad = torch.func.vmap(torch.func.grad(lambda v: fast_tanh(v).sum()))(x)
-    assert torch.equal(grad, 1 - plain * plain)
+    torch.testing.assert_close(grad, 1 - plain * plain)
     assert torch.equal(FastTanh()(x), plain)
 
 
