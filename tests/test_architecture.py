@@ -271,7 +271,7 @@ def test_a_synthetic_package_with_a_cycle_and_a_family_import_fails_both_checks(
 DRAWING = ROOT / "docs" / "architecture.md"
 #: imported from everywhere and importing only each other: left out of the drawing (its text says so)
 SUPPORT = {"checkpoint", "rundir", "validation", "interrupts", "loggers", "plotting", "stats", "streams", "distributed",
-           "peer_watch", "pickle_scan", "resume", "trust"}
+           "peer_watch", "pickle_scan", "resume", "trust", "allocator"}
 
 
 def part(module: str) -> str:
