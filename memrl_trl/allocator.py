@@ -4,7 +4,7 @@ Every meta-iteration allocates and frees the same large tensors: a [B, D, H] bat
 over all B·D·H states and their gradients (10 MB each at 2-D navigation's 20 × 20 × 100 with 64 hidden units).
 glibc hands blocks this large to ``mmap`` and gives them back to the OS when they are freed (or trims them off the
 top of its heap), so the next iteration's block of the same size is new memory again, and its first touch costs
-one page fault per 4 KiB page: about 30,000 faults an iteration there. :func:`keep_freed_memory` raises
+one page fault per 4 KiB page: 17,000-27,000 faults an iteration there. :func:`keep_freed_memory` raises
 ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` (``mallopt(3)``), so such blocks come from the heap and stay there
 once freed, and the next iteration reuses them without a fault. It changes where tensors live, never what they
 hold: a run's numbers are the same bit for bit with or without it (a test checks this). The cost is that the
