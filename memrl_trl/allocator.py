@@ -11,8 +11,8 @@ hold: a run's numbers are the same bit for bit with or without it (a test checks
 process keeps its peak heap instead of returning it between iterations (about 120 MB more resident memory on
 2-D navigation's preset). ``benchmarks/before_after.py`` measures what it buys (docs/benchmarks.md).
 
-The trainer applies it when the config's ``keep_freed_memory`` is true (the default), as it applies
-``num_threads``: importing the package sets nothing. It is the in-process counterpart of the jemalloc or tcmalloc
+A run applies it when its config's ``keep_freed_memory`` is true (the default), where it applies ``num_threads``
+(:func:`memrl_trl.build.assemble`): importing the package sets nothing. It is the in-process counterpart of the jemalloc or tcmalloc
 ``LD_PRELOAD`` that PyTorch's CPU performance guide suggests. On a C library other than glibc (macOS, musl,
 Windows) it does nothing and says so in the log.
 """
@@ -20,7 +20,6 @@ Windows) it does nothing and says so in the log.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import logging
 
 __all__ = ["keep_freed_memory"]
@@ -30,7 +29,7 @@ log = logging.getLogger(__name__)
 # mallopt(3) parameters (malloc.h)
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
-#: blocks up to this size come from the heap; glibc before 2.35 refuses values above half its heap size (64 MiB on
+#: blocks up to this size come from the heap; older glibc versions refuse values above HEAP_MAX_SIZE / 2 (32 MiB on
 #: 64-bit), so the fallback is the largest value every glibc takes
 _MMAP_THRESHOLDS = (1 << 30, 32 << 20)
 #: free memory at the top of the heap is returned to the OS only beyond this (the largest value mallopt's int takes)
@@ -42,8 +41,8 @@ _applied: int | None = None      # the mmap threshold set by this process, once 
 def _glibc():
     """The process's glibc (a ``ctypes.CDLL``), or ``None`` on any other C library."""
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-    except OSError:
+        libc = ctypes.CDLL(None)        # the symbols the process has loaded, its C library's among them
+    except (OSError, TypeError):        # TypeError: Windows has no such handle
         return None
     # gnu_get_libc_version is glibc's own; musl has a mallopt that does nothing
     return libc if hasattr(libc, "gnu_get_libc_version") and hasattr(libc, "mallopt") else None

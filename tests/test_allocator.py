@@ -31,13 +31,16 @@ from memrl_trl.trainer import train
 
 
 def faults(rounds=8):
-    # minor page faults of allocating, touching and freeing a 48 MB tensor `rounds` times
-    start = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    # the median over `rounds` of the minor page faults of allocating, touching and freeing a 48 MB tensor: a
+    # stray round that finds its block taken (or reclaimed by the kernel) does not move it
+    counts = []
     for _ in range(rounds):
+        start = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         x = torch.empty(12_000_000)     # above 32 MB, where glibc's own threshold always maps fresh pages
         x.fill_(1.0)
         del x
-    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start
+        counts.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start)
+    return sorted(counts)[rounds // 2]
 
 
 def run(flag):
@@ -53,7 +56,7 @@ result = {"before": faults()}
 w_off = run("false")
 result["after_run_off"] = faults()                  # keep_freed_memory=false must not have set it
 w_on = run("true")
-faults(1)                                           # the first block under the new threshold comes from the OS once
+faults(2)                                           # the first block under the new threshold comes from the OS once
 result["after"] = faults()
 result["same_w"] = all(torch.equal(v, w_on[k]) for k, v in w_off.items(True, True))
 result["again"] = keep_freed_memory()
@@ -67,9 +70,8 @@ def test_keep_freed_memory_reuses_blocks_and_keeps_the_numbers(tmp_path):
                           timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
-    # Without the setting every 48 MB block is fresh memory: ~11,700 faults of 4 KiB pages each (fewer where the
-    # kernel backs them with huge pages). With it the freed block is reused: no fault at all, up to a few
-    # dozen from whatever else the interpreter touches.
+    # Without the setting every 48 MB block is fresh memory: ~11,700 faults of 4 KiB pages (fewer where the kernel
+    # backs them with huge pages). With it the freed block is reused: no fault at all in most rounds.
     assert result["after"] <= max(result["before"] // 10, 100), result
     assert result["after_run_off"] > result["after"], result    # keep_freed_memory=false left malloc alone
     assert result["same_w"], "a run's w changed with keep_freed_memory"
