@@ -12,9 +12,9 @@ process keeps its peak heap instead of returning it between iterations (about 12
 2-D navigation's preset). ``benchmarks/before_after.py`` measures what it buys (docs/benchmarks.md).
 
 A run applies it when its config's ``keep_freed_memory`` is true (the default), where it applies ``num_threads``
-(:func:`memrl_trl.build.assemble`): importing the package sets nothing. It is the in-process counterpart of the jemalloc or tcmalloc
-``LD_PRELOAD`` that PyTorch's CPU performance guide suggests. On a C library other than glibc (macOS, musl,
-Windows) it does nothing and says so in the log.
+(:func:`memrl_trl.build.assemble`): importing the package sets nothing. It is the in-process counterpart of the
+jemalloc or tcmalloc ``LD_PRELOAD`` that PyTorch's CPU performance guide suggests. On a C library other than glibc
+(macOS, musl, Windows) it does nothing and says so in the debug log.
 """
 
 from __future__ import annotations
