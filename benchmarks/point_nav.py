@@ -191,6 +191,11 @@ def time_calls(built: dict[str, Bench], repeats: int, transitions: int) -> dict[
 LOOP_ACTIVATIONS = ("tanh", "fast_tanh")
 
 
+def _loop_key(activation: str) -> str:
+    """The report's key of the whole-loop row that trains with ``activation``."""
+    return "whole_loop" if activation == "tanh" else f"whole_loop_{activation}"
+
+
 def whole_loops(B: int, D: int, K: int, iterations: int, repeats: int, keep_memory: bool = True) -> dict:
     """``trainer.train`` on ``experiment=point_nav`` (the peers' estimator, their init) at [B, D], K inner steps,
     ``iterations`` meta-iterations, once per activation of :data:`LOOP_ACTIVATIONS` per round (alternating, so that
@@ -243,7 +248,7 @@ def whole_loops(B: int, D: int, K: int, iterations: int, repeats: int, keep_memo
     report = {}
     for act, rs in runs.items():
         loop, transitions = statistics.median(r["loop_s"] for r in rs), rs[0]["transitions"]
-        report["whole_loop" if act == "tanh" else f"whole_loop_{act}"] = {
+        report[_loop_key(act)] = {
             "activation": act, "iterations": iterations, "repeats": repeats, "transitions": transitions,
             "ms": 1e3 * loop / iterations, "transitions_per_s": transitions / loop,
             "evaluation_s": statistics.median(r["evaluation_s"] for r in rs),
@@ -304,9 +309,10 @@ def table(report: dict) -> str:
             ratio = f"{r['ms'] / pure['ms']:.2f}×" if pure else ""
             lines.append(f"| {label} | {impl} | {r['ms']:.1f} | {r['cpu_ms']:.1f} | "
                          f"{_fmt_rate(r['transitions_per_s'])} | {ratio} |")
-    for key, policy in (("whole_loop", ""), ("whole_loop_fast_tanh", " policy.activation=fast_tanh")):
-        w = report.get(key)
+    for act in LOOP_ACTIVATIONS:
+        w = report.get(_loop_key(act))
         if w:
+            policy = "" if act == "tanh" else f" policy.activation={act}"
             lines.append(f"| whole train() loop, {w['iterations']} iterations (per iteration) | experiment=point_nav"
                          f"{policy} (peers' estimator); evaluation {w['evaluation_s']:.1f} s and final outputs "
                          f"{w['finish_s']:.1f} s apart | {w['ms']:.1f} | | {_fmt_rate(w['transitions_per_s'])} | |")

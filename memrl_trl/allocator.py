@@ -35,7 +35,7 @@ _MMAP_THRESHOLDS = (1 << 30, 32 << 20)
 #: free memory at the top of the heap is returned to the OS only beyond this (the largest value mallopt's int takes)
 _TRIM_THRESHOLD = 2**31 - 1
 
-_applied: int | None = None      # the mmap threshold set by this process, once set
+_kept = False                     # set by this process already
 
 
 def _glibc():
@@ -55,8 +55,8 @@ def keep_freed_memory() -> bool:
     not glibc or refuses it; the process is unchanged then. Process-wide and not undone: call it once, at the
     start of a run, as the trainer does.
     """
-    global _applied
-    if _applied is not None:
+    global _kept
+    if _kept:
         return True
     libc = _glibc()
     if libc is None:
@@ -72,6 +72,6 @@ def keep_freed_memory() -> bool:
     if libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD) != 1:
         log.warning("keep_freed_memory: glibc refused M_TRIM_THRESHOLD; freed blocks below %d MiB are reused, "
                     "the top of the heap may still be trimmed", threshold >> 20)
-    _applied = threshold
+    _kept = True
     log.debug("keep_freed_memory: glibc keeps freed blocks up to %d MiB for reuse", threshold >> 20)
     return True

@@ -1,9 +1,9 @@
 """tanh as 2σ(2x) − 1 with tanh's own backward: the ``policy.activation=fast_tanh`` of the MLP policies.
 
 On CPUs where ``torch.tanh`` is slow next to ``torch.sigmoid`` (on the AMD EPYC machine the benchmarks ran on:
-90 against 38 µs for a 400 × 64 tensor), 2σ(2x) − 1 computes the same function in about half the time. The
-backward is tanh's own kernel, g·(1 − y²) from the saved output y, in one node instead of autograd's three (the
-scale, the sigmoid and the shift); it is itself differentiable, so second-order MAML works through it.
+128 against 38 µs for a 400 × 64 tensor in one measurement), 2σ(2x) − 1 computes the same function in about half
+the time. The backward is tanh's own kernel, g·(1 − y²) from the saved output y, in one node instead of autograd's
+three (the scale, the sigmoid and the shift); it is itself differentiable, so second-order MAML works through it.
 
 It is not a relative-accuracy tanh: σ's rounding carries through the shift, so the error is absolute, at most
 about 2.4·10⁻⁷ (2 ulp of 1.0) in float32 wherever tanh is (a test checks this against float64), and relative errors
